@@ -1,0 +1,20 @@
+//! # cairn-io: model and point-cloud files
+//!
+//! - [`colmap`]: COLMAP's `cameras`, `images` and `points3D` files, text and binary, byte-compatible with
+//!   COLMAP (numbers in text as C's `%.17g`, which round-trips every `f64`). COLMAP ≥ 3.12's extra
+//!   `rigs`/`frames` files are ignored.
+//! - [`ply`]: PLY point clouds, binary little-endian and ASCII, with xyz, optional rgb and normals.
+//!
+//! Readers validate everything they read and name the file and the line (text) or byte offset (binary)
+//! of what is wrong. Writers write to a temporary file beside the target and rename it into place, so a
+//! failed write leaves no partial file.
+
+mod atomic;
+pub mod colmap;
+mod error;
+mod numfmt;
+pub mod ply;
+
+pub use atomic::write_atomic;
+pub use error::IoError;
+pub use numfmt::fmt_g17;

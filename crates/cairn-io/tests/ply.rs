@@ -1,0 +1,150 @@
+//! PLY: round trips in both encodings, files from other tools, and bad input.
+
+use cairn_io::IoError;
+use cairn_io::ply::{PlyEncoding, PlyOptions, PointCloud, read_ply, write_ply};
+
+fn cloud(normals: bool, colors: bool) -> PointCloud {
+    let n = 50;
+    PointCloud {
+        positions: (0..n)
+            .map(|i| [i as f64 * 0.25, -(i as f64) * 1.5, 1e3 + i as f64 / 8.0])
+            .collect(),
+        normals: normals.then(|| {
+            (0..n)
+                .map(|i| [0.0, (i as f32).cos(), (i as f32).sin()])
+                .collect()
+        }),
+        colors: colors.then(|| (0..n).map(|i| [i as u8, 255 - i as u8, 7]).collect()),
+    }
+}
+
+#[test]
+fn round_trips_in_both_encodings() {
+    let tmp = tempfile::tempdir().unwrap();
+    for encoding in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian] {
+        for double_positions in [false, true] {
+            for (normals, colors) in [(false, false), (true, false), (false, true), (true, true)] {
+                let c = cloud(normals, colors);
+                let path = tmp.path().join("c.ply");
+                write_ply(
+                    &path,
+                    &c,
+                    PlyOptions {
+                        encoding,
+                        double_positions,
+                    },
+                )
+                .unwrap();
+                // The values are exact in f32, so both position types give them back.
+                assert_eq!(
+                    read_ply(&path).unwrap(),
+                    c,
+                    "{encoding:?} {double_positions} {normals} {colors}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn reads_other_tools_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("o.ply");
+    // ASCII with CRLF, float colours in [0, 1], an extra property, and a face element after the vertices.
+    let text = "ply\r\nformat ascii 1.0\r\ncomment made by hand\r\nelement vertex 2\r\nproperty double x\r\nproperty double y\r\n\
+property double z\r\nproperty float intensity\r\nproperty float r\r\nproperty float g\r\nproperty float b\r\n\
+element face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n1 2 3 0.5 1 0 0.5\r\n-1 -2 -3 0.1 0 1 0\r\n3 0 1 1\r\n";
+    std::fs::write(&path, text).unwrap();
+    let c = read_ply(&path).unwrap();
+    assert_eq!(c.positions, vec![[1.0, 2.0, 3.0], [-1.0, -2.0, -3.0]]);
+    assert_eq!(c.colors, Some(vec![[255, 0, 128], [0, 255, 0]]));
+    assert!(c.normals.is_none());
+
+    // Big-endian binary with a face element before the vertices.
+    let mut b = b"ply\nformat binary_big_endian 1.0\nelement face 1\nproperty list uchar int vertex_indices\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n".to_vec();
+    b.push(2);
+    b.extend(5i32.to_be_bytes());
+    b.extend(6i32.to_be_bytes());
+    for v in [1.5f32, -2.0, 8.0] {
+        b.extend(v.to_be_bytes());
+    }
+    b.extend([1, 2, 3]);
+    std::fs::write(&path, &b).unwrap();
+    let c = read_ply(&path).unwrap();
+    assert_eq!(c.positions, vec![[1.5, -2.0, 8.0]]);
+    assert_eq!(c.colors, Some(vec![[1, 2, 3]]));
+}
+
+fn read_err(bytes: &[u8]) -> IoError {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("bad.ply");
+    std::fs::write(&path, bytes).unwrap();
+    read_ply(&path).unwrap_err()
+}
+
+#[test]
+fn bad_headers_name_the_line() {
+    let cases: [(&[u8], usize, &str); 5] = [
+        (b"plx\nformat ascii 1.0\nend_header\n", 1, "magic"),
+        (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", 5, "end_header"),
+        (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty half x\nend_header\n", 4, "unknown property type"),
+        (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n", 6, "lacks one of x, y, z"),
+        (b"ply\nformat ascii 2.0x\nelement vertex one\nend_header\n", 3, "expected a count"),
+    ];
+    for (bytes, want_line, want) in cases {
+        match read_err(bytes) {
+            IoError::Text { line, message, .. } => {
+                assert_eq!(line, want_line, "{message}");
+                assert!(message.contains(want), "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
+#[test]
+fn bad_bodies_name_the_line_or_byte() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("c.ply");
+    write_ply(&path, &cloud(true, true), PlyOptions::default()).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    match read_err(&good[..good.len() - 2]) {
+        IoError::Binary {
+            offset, message, ..
+        } => {
+            assert!(
+                offset > 0 && (message.contains("the file ends") || message.contains("cannot fit")),
+                "{message}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+    let ascii = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n";
+    match read_err(ascii) {
+        IoError::Text { line, message, .. } => {
+            assert_eq!(line, 9);
+            assert!(
+                message.contains("vertex 1") && message.contains("five"),
+                "{message}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    let nan = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 nan 3\n";
+    assert!(read_err(nan).to_string().contains("not finite"));
+    let short = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n";
+    assert!(read_err(short).to_string().contains("ends before vertex 1"));
+}
+
+#[test]
+fn refuses_to_write_bad_clouds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("c.ply");
+    let mut c = cloud(false, true);
+    c.positions[3][1] = f64::INFINITY;
+    assert!(write_ply(&path, &c, PlyOptions::default()).is_err());
+    let mut c = cloud(false, true);
+    c.colors.as_mut().unwrap().pop();
+    assert!(write_ply(&path, &c, PlyOptions::default()).is_err());
+    assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
+}
