@@ -47,7 +47,10 @@ impl<'a> Reader<'a> {
         }
     }
 
-    fn take<const N: usize>(&mut self, what: &str) -> Result<[u8; N], IoError> {
+    fn take<const N: usize>(
+        &mut self,
+        what: impl std::fmt::Display + Copy,
+    ) -> Result<[u8; N], IoError> {
         let bytes = self
             .data
             .get(self.pos..self.pos + N)
@@ -65,19 +68,19 @@ impl<'a> Reader<'a> {
         Ok(bytes)
     }
 
-    fn u8(&mut self, what: &str) -> Result<u8, IoError> {
+    fn u8(&mut self, what: impl std::fmt::Display + Copy) -> Result<u8, IoError> {
         Ok(self.take::<1>(what)?[0])
     }
-    fn u32(&mut self, what: &str) -> Result<u32, IoError> {
+    fn u32(&mut self, what: impl std::fmt::Display + Copy) -> Result<u32, IoError> {
         Ok(u32::from_le_bytes(self.take(what)?))
     }
-    fn i32(&mut self, what: &str) -> Result<i32, IoError> {
+    fn i32(&mut self, what: impl std::fmt::Display + Copy) -> Result<i32, IoError> {
         Ok(i32::from_le_bytes(self.take(what)?))
     }
-    fn u64(&mut self, what: &str) -> Result<u64, IoError> {
+    fn u64(&mut self, what: impl std::fmt::Display + Copy) -> Result<u64, IoError> {
         Ok(u64::from_le_bytes(self.take(what)?))
     }
-    fn f64(&mut self, what: &str) -> Result<f64, IoError> {
+    fn f64(&mut self, what: impl std::fmt::Display + Copy) -> Result<f64, IoError> {
         let at = self.pos;
         let v = f64::from_le_bytes(self.take(what)?);
         if v.is_finite() {
@@ -88,7 +91,7 @@ impl<'a> Reader<'a> {
     }
 
     /// A NUL-terminated UTF-8 string.
-    fn cstr(&mut self, what: &str) -> Result<String, IoError> {
+    fn cstr(&mut self, what: impl std::fmt::Display + Copy) -> Result<String, IoError> {
         let start = self.pos;
         let len = self.data[start..]
             .iter()
@@ -109,7 +112,11 @@ impl<'a> Reader<'a> {
     }
 
     /// A record count, checked against the bytes left (each record takes at least `min_size`).
-    fn count(&mut self, what: &str, min_size: u64) -> Result<usize, IoError> {
+    fn count(
+        &mut self,
+        what: impl std::fmt::Display + Copy,
+        min_size: u64,
+    ) -> Result<usize, IoError> {
         let at = self.pos;
         let n = self.u64(what)?;
         let remaining = (self.data.len() - self.pos) as u64;
@@ -164,7 +171,7 @@ pub fn read_cameras_binary(path: &Path) -> Result<Vec<Camera>, IoError> {
         let height = r.u64("HEIGHT")?;
         let mut params = Vec::with_capacity(model.num_params());
         for i in 0..model.num_params() {
-            params.push(r.f64(&format!(
+            params.push(r.f64(format_args!(
                 "camera {id} parameter {i} ({})",
                 model.param_name(i)
             ))?);
@@ -196,11 +203,11 @@ fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Im
         let id = ImageId(r.u32("IMAGE_ID")?);
         let mut q = [0.0; 4];
         for (v, what) in q.iter_mut().zip(["QW", "QX", "QY", "QZ"]) {
-            *v = r.f64(&format!("image {id} {what}"))?;
+            *v = r.f64(format_args!("image {id} {what}"))?;
         }
         let mut t = Vector3::zeros();
         for (i, what) in ["TX", "TY", "TZ"].iter().enumerate() {
-            t[i] = r.f64(&format!("image {id} {what}"))?;
+            t[i] = r.f64(format_args!("image {id} {what}"))?;
         }
         let rotation =
             quat_from_wxyz(q).map_err(|e| r.err_at(start + 4, format!("image {id}: {e}")))?;
@@ -212,13 +219,13 @@ fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Im
                 format!("image {id} names camera {camera_id}, which cameras.bin does not have"),
             ));
         }
-        let name = r.cstr(&format!("the name of image {id}"))?;
-        let num_points2d = r.count(&format!("the number of keypoints of image {id}"), 24)?;
+        let name = r.cstr(format_args!("the name of image {id}"))?;
+        let num_points2d = r.count(format_args!("the number of keypoints of image {id}"), 24)?;
         let mut points2d = Vec::with_capacity(num_points2d);
         for k in 0..num_points2d {
-            let x = r.f64(&format!("image {id} keypoint {k} X"))?;
-            let y = r.f64(&format!("image {id} keypoint {k} Y"))?;
-            let pid = r.u64(&format!("image {id} keypoint {k} POINT3D_ID"))?;
+            let x = r.f64(format_args!("image {id} keypoint {k} X"))?;
+            let y = r.f64(format_args!("image {id} keypoint {k} Y"))?;
+            let pid = r.u64(format_args!("image {id} keypoint {k} POINT3D_ID"))?;
             let point3d_id = (pid != INVALID_POINT3D_ID).then_some(Point3DId(pid));
             points2d.push(Point2D {
                 xy: Vector2::new(x, y),
@@ -261,12 +268,12 @@ pub fn read_points3d_binary(
         let id = Point3DId(r.u64("POINT3D_ID")?);
         let mut xyz = Vector3::zeros();
         for (i, what) in ["X", "Y", "Z"].iter().enumerate() {
-            xyz[i] = r.f64(&format!("point {id} {what}"))?;
+            xyz[i] = r.f64(format_args!("point {id} {what}"))?;
         }
         let color = [r.u8("R")?, r.u8("G")?, r.u8("B")?];
-        let error = r.f64(&format!("point {id} ERROR"))?;
+        let error = r.f64(format_args!("point {id} ERROR"))?;
         let track_at = r.pos;
-        let track_len = r.count(&format!("the track length of point {id}"), 8)?;
+        let track_len = r.count(format_args!("the track length of point {id}"), 8)?;
         if track_len == 0 {
             return Err(r.err_at(track_at, format!("point {id} has an empty track")));
         }

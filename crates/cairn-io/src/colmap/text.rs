@@ -11,6 +11,7 @@ use cairn_core::{Camera, CameraId, CameraModel, ImageId, Point3DId, Rigid3, Vect
 use cairn_scene::{Image, Point2D, Point3D, Reconstruction, TrackElement};
 
 use super::ModelFormat;
+use crate::numfmt::push_g17;
 use crate::{IoError, fmt_g17, write_atomic};
 
 /// Reads `cameras.txt`, `images.txt` and `points3D.txt` from `dir`.
@@ -61,7 +62,7 @@ impl<'a> Fields<'a> {
         self.line[self.pos..].trim_start()
     }
 
-    fn next_str(&mut self, what: &str) -> Result<&'a str, IoError> {
+    fn next_str(&mut self, what: impl std::fmt::Display + Copy) -> Result<&'a str, IoError> {
         let rest = self.rest();
         let start = self.line.len() - rest.len();
         let len = rest.find(char::is_whitespace).unwrap_or(rest.len());
@@ -72,13 +73,17 @@ impl<'a> Fields<'a> {
         Ok(&rest[..len])
     }
 
-    fn next<T: FromStr>(&mut self, what: &str, kind: &str) -> Result<T, IoError> {
+    fn next<T: FromStr>(
+        &mut self,
+        what: impl std::fmt::Display + Copy,
+        kind: &str,
+    ) -> Result<T, IoError> {
         let tok = self.next_str(what)?;
         tok.parse()
             .map_err(|_| self.err(format!("{what}: expected {kind}, found {tok:?}")))
     }
 
-    fn next_f64(&mut self, what: &str) -> Result<f64, IoError> {
+    fn next_f64(&mut self, what: impl std::fmt::Display + Copy) -> Result<f64, IoError> {
         let v: f64 = self.next(what, "a number")?;
         if v.is_finite() {
             Ok(v)
@@ -92,26 +97,26 @@ impl<'a> Fields<'a> {
     }
 }
 
-/// The file's lines, numbered from 1, with `\r` removed.
-fn read_lines(path: &Path) -> Result<Vec<(usize, String)>, IoError> {
+/// The file's text, checked to be UTF-8.
+fn read_text_file(path: &Path) -> Result<String, IoError> {
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        let offset = e.utf8_error().valid_up_to();
-        IoError::Binary {
-            path: path.to_path_buf(),
-            offset: offset as u64,
-            message: "the text is not valid UTF-8".into(),
-        }
-    })?;
-    Ok(text
-        .lines()
+    String::from_utf8(bytes).map_err(|e| IoError::Binary {
+        path: path.to_path_buf(),
+        offset: e.utf8_error().valid_up_to() as u64,
+        message: "the text is not valid UTF-8".into(),
+    })
+}
+
+/// The lines, numbered from 1, with `\r` removed.
+fn numbered_lines(text: &str) -> Vec<(usize, &str)> {
+    text.lines()
         .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r').to_string()))
-        .collect())
+        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')))
+        .collect()
 }
 
 /// The count a COLMAP header announces (`# Number of cameras: 3`), with its line.
-fn header_count(lines: &[(usize, String)], key: &str) -> Option<(usize, Result<usize, String>)> {
+fn header_count(lines: &[(usize, &str)], key: &str) -> Option<(usize, Result<usize, String>)> {
     lines.iter().find_map(|(no, l)| {
         let rest = l.strip_prefix('#')?.trim_start().strip_prefix(key)?;
         let num = rest.split(',').next().unwrap_or("").trim();
@@ -121,7 +126,7 @@ fn header_count(lines: &[(usize, String)], key: &str) -> Option<(usize, Result<u
 
 fn check_header(
     path: &Path,
-    lines: &[(usize, String)],
+    lines: &[(usize, &str)],
     key: &str,
     found: usize,
 ) -> Result<(), IoError> {
@@ -149,7 +154,8 @@ fn is_data(line: &str) -> bool {
 
 /// Reads a `cameras.txt` file alone.
 pub fn read_cameras_text(path: &Path) -> Result<Vec<Camera>, IoError> {
-    let lines = read_lines(path)?;
+    let text = read_text_file(path)?;
+    let lines = numbered_lines(&text);
     let mut cameras = Vec::new();
     let mut seen = HashMap::new();
     for (no, line) in lines.iter().filter(|(_, l)| is_data(l)) {
@@ -177,7 +183,8 @@ pub fn read_cameras_text(path: &Path) -> Result<Vec<Camera>, IoError> {
 }
 
 fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Image>, IoError> {
-    let lines = read_lines(path)?;
+    let text = read_text_file(path)?;
+    let lines = numbered_lines(&text);
     let mut images = Vec::new();
     let mut seen = HashMap::new();
     let mut it = lines.iter();
@@ -217,10 +224,10 @@ fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Im
         let mut points2d = Vec::new();
         while g.has_more() {
             let k = points2d.len();
-            let x = g.next_f64(&format!("X of keypoint {k}"))?;
-            let y = g.next_f64(&format!("Y of keypoint {k}"))?;
+            let x = g.next_f64(format_args!("X of keypoint {k}"))?;
+            let y = g.next_f64(format_args!("Y of keypoint {k}"))?;
             let pid: i64 = g.next(
-                &format!("POINT3D_ID of keypoint {k}"),
+                format_args!("POINT3D_ID of keypoint {k}"),
                 "an integer (-1 for none)",
             )?;
             let point3d_id = match pid {
@@ -250,7 +257,8 @@ pub fn read_points3d_text(
     path: &Path,
     num_points2d: Option<&HashMap<ImageId, usize>>,
 ) -> Result<Vec<(Point3DId, Point3D)>, IoError> {
-    let lines = read_lines(path)?;
+    let text = read_text_file(path)?;
+    let lines = numbered_lines(&text);
     let mut points = Vec::new();
     let mut seen = HashMap::new();
     for (no, line) in lines.iter().filter(|(_, l)| is_data(l)) {
@@ -269,11 +277,11 @@ pub fn read_points3d_text(
         while f.has_more() {
             let k = track.len();
             let image_id = ImageId(f.next(
-                &format!("IMAGE_ID of track element {k}"),
+                format_args!("IMAGE_ID of track element {k}"),
                 "an unsigned 32-bit integer",
             )?);
             let idx: u32 = f.next(
-                &format!("POINT2D_IDX of track element {k}"),
+                format_args!("POINT2D_IDX of track element {k}"),
                 "an unsigned 32-bit integer",
             )?;
             match num_points2d.map(|m| m.get(&image_id)) {
@@ -328,7 +336,7 @@ fn cameras_text(rec: &Reconstruction) -> String {
         let _ = write!(s, "{} {} {} {}", c.id, c.model.name(), c.width, c.height);
         for p in &c.params {
             s.push(' ');
-            s.push_str(&fmt_g17(*p));
+            push_g17(&mut s, *p);
         }
         s.push('\n');
     }
@@ -359,7 +367,7 @@ fn images_text(rec: &Reconstruction) -> String {
             .iter()
             .chain(pose.translation.iter())
         {
-            s.push_str(&fmt_g17(*v));
+            push_g17(&mut s, *v);
             s.push(' ');
         }
         let _ = writeln!(s, "{} {}", image.camera_id(), image.name);
@@ -369,9 +377,9 @@ fn images_text(rec: &Reconstruction) -> String {
                 s.push(' ');
             }
             first = false;
-            s.push_str(&fmt_g17(p.xy.x));
+            push_g17(&mut s, p.xy.x);
             s.push(' ');
-            s.push_str(&fmt_g17(p.xy.y));
+            push_g17(&mut s, p.xy.y);
             match p.point3d_id {
                 Some(id) => {
                     let _ = write!(s, " {id}");
@@ -403,7 +411,7 @@ fn points_text(rec: &Reconstruction) -> String {
         let _ = write!(s, "{id}");
         for v in p.xyz.iter() {
             s.push(' ');
-            s.push_str(&fmt_g17(*v));
+            push_g17(&mut s, *v);
         }
         let _ = write!(
             s,
