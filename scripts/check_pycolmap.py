@@ -25,6 +25,21 @@ def cairn(*args):
     return subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True, text=True).stdout
 
 
+def mean_error_projected_by_pycolmap(rec):
+    """Mean over points of the mean reprojection error of their track, with pycolmap's own projection."""
+    import numpy as np
+
+    per_point = []
+    for point in rec.points3D.values():
+        errs = []
+        for el in point.track.elements:
+            image = rec.images[el.image_id]
+            px = image.project_point(point.xyz)
+            errs.append(np.inf if px is None else float(np.linalg.norm(px - image.points2D[el.point2D_idx].xy)))
+        per_point.append(sum(errs) / len(errs))
+    return sum(per_point) / len(per_point)
+
+
 def check(model_dir):
     ours = json.loads(cairn("model", "stats", "--json", model_dir))
     rec = pycolmap.Reconstruction(str(model_dir))
@@ -35,11 +50,19 @@ def check(model_dir):
         "observations": rec.compute_num_observations(),
         "mean_track_length": rec.compute_mean_track_length(),
     }
+    # Recomputed by pycolmap from the poses, intrinsics and keypoints Cairn wrote: checks the camera model's
+    # parameters and the pose convention, not just the counts.
+    theirs["mean_reprojection_error_px"] = rec.compute_mean_reprojection_error()
+    theirs["projected_by_pycolmap_px"] = mean_error_projected_by_pycolmap(rec)
     ok = True
     for key, value in theirs.items():
-        same = abs(ours[key] - value) <= 1e-9 * max(1.0, abs(value))
+        mine = ours["mean_reprojection_error_px" if key == "projected_by_pycolmap_px" else key]
+        tol = 1e-6 if key.endswith("_px") else 1e-9
+        same = abs(mine - value) <= tol * max(1.0, abs(value))
         ok &= same
-        print(f"  {key:20s} cairn {ours[key]:<14} pycolmap {value:<14} {'ok' if same else 'DIFFERENT'}")
+        print(f"  {key:28s} cairn {mine:<20.15g} pycolmap {value:<20.15g} {'ok' if same else 'DIFFERENT'}")
+    for cam_id, cam in rec.cameras.items():
+        print(f"  camera {cam_id}: {cam.model.name} {cam.width}x{cam.height} {list(cam.params)}")
     return ok
 
 
@@ -47,8 +70,11 @@ def main():
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
-        cairn("demo", "--out", tmp / "demo")
-        models = [tmp / "demo" / "sparse" / "0"]
+        models = []
+        for model in ["SIMPLE_RADIAL", "OPENCV", "OPENCV_FISHEYE", "FULL_OPENCV"]:
+            out = tmp / f"demo-{model}"
+            cairn("demo", "--out", out, "--camera-model", model, "--cameras", "8", "--points", "500")
+            models.append(out / "sparse" / "0")
         unity = DATA / "colmap-reference" / "unity-hall-colmap-3.8" / "bin"
         if unity.is_dir():
             for fmt in ["bin", "text"]:

@@ -64,6 +64,20 @@ struct Summary {
     seconds: f64,
 }
 
+/// Mild, realistic distortion for each model, every extra parameter non-zero, so the demo (and the
+/// pycolmap check that projects its points) exercises all of them.
+fn demo_distortion(model: CameraModel) -> Option<Vec<f64>> {
+    let d: &[f64] = match model {
+        CameraModel::SimplePinhole | CameraModel::Pinhole => return None,
+        CameraModel::SimpleRadial => &[-0.02],
+        CameraModel::Radial => &[-0.02, 0.004],
+        CameraModel::OpenCv => &[-0.02, 0.004, 0.0008, -0.0005],
+        CameraModel::OpenCvFisheye => &[0.01, -0.003, 0.0008, -0.0001],
+        CameraModel::FullOpenCv => &[-0.02, 0.004, 0.0008, -0.0005, 0.0003, 0.01, -0.002, 0.0004],
+    };
+    Some(d.to_vec())
+}
+
 pub fn run(args: DemoArgs) -> Result<()> {
     let start = Instant::now();
     let mut config = SceneConfig {
@@ -83,23 +97,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         focal_px: 900.0,
         ..SceneConfig::default()
     };
-    if config.camera_model != CameraModel::SimplePinhole
-        && config.camera_model != CameraModel::Pinhole
-    {
-        // A little distortion so the demo exercises the model: the first extra parameter (k or k1).
-        let mut params = config.camera_params();
-        if let Some(&k1) = config.camera_model.extra_idxs().first() {
-            params[k1] = -0.02;
-        }
-        config.distortion = Some(
-            config
-                .camera_model
-                .extra_idxs()
-                .iter()
-                .map(|&i| params[i])
-                .collect(),
-        );
-    }
+    config.distortion = demo_distortion(config.camera_model);
     println!(
         "cairn demo: {} cameras ({:?}), {} points, {} camera, noise {} px, seed {}",
         config.num_cameras,
