@@ -44,14 +44,8 @@ impl Image {
         cam_from_world: Rigid3,
         keypoints: impl IntoIterator<Item = Vector2<f64>>,
     ) -> Self {
-        Self {
-            id,
-            name: name.into(),
-            camera_id,
-            cam_from_world,
-            registered: true,
-            points2d: keypoints.into_iter().map(Point2D::new).collect(),
-        }
+        let points2d = keypoints.into_iter().map(Point2D::new).collect();
+        Self::with_points2d(id, name, camera_id, cam_from_world, points2d)
     }
 
     /// An image whose keypoints may already name 3-D points, as read from a model file. The names are

@@ -1,6 +1,6 @@
 //! COLMAP's binary model: little-endian, `u64` counts, records back to back.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::io::Write;
 use std::path::Path;
 
@@ -16,19 +16,12 @@ const INVALID_POINT3D_ID: u64 = u64::MAX;
 
 /// Reads `cameras.bin`, `images.bin` and `points3D.bin` from `dir`.
 pub fn read_binary(dir: &Path) -> Result<Reconstruction, IoError> {
-    let [cam_path, img_path, pts_path] = ModelFormat::Binary.paths(dir);
-    let cameras = read_cameras_binary(&cam_path)?;
-    let camera_ids: HashMap<CameraId, ()> = cameras.iter().map(|c| (c.id, ())).collect();
-    let images = read_images(&img_path, &camera_ids)?;
-    let num_points2d: HashMap<ImageId, usize> = images
-        .iter()
-        .map(|i| (i.id(), i.points2d().len()))
-        .collect();
-    let points = read_points3d_binary(&pts_path, Some(&num_points2d))?;
-    Reconstruction::from_parts(cameras, images, points).map_err(|source| IoError::Inconsistent {
-        path: pts_path,
-        source,
-    })
+    super::read_parts(
+        ModelFormat::Binary.paths(dir),
+        read_cameras_binary,
+        read_images,
+        read_points3d_binary,
+    )
 }
 
 /// A read position in a file's bytes; every error names the file and the byte offset.
@@ -187,7 +180,7 @@ pub fn read_cameras_binary(path: &Path) -> Result<Vec<Camera>, IoError> {
     Ok(cameras)
 }
 
-fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Image>, IoError> {
+fn read_images(path: &Path, camera_ids: &HashSet<CameraId>) -> Result<Vec<Image>, IoError> {
     let data = read_file(path)?;
     let mut r = Reader {
         path,
@@ -213,7 +206,7 @@ fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Im
             quat_from_wxyz(q).map_err(|e| r.err_at(start + 4, format!("image {id}: {e}")))?;
         let cam_at = r.pos;
         let camera_id = CameraId(r.u32("CAMERA_ID")?);
-        if !camera_ids.contains_key(&camera_id) {
+        if !camera_ids.contains(&camera_id) {
             return Err(r.err_at(
                 cam_at,
                 format!("image {id} names camera {camera_id}, which cameras.bin does not have"),

@@ -11,7 +11,10 @@ mod text;
 
 use std::path::{Path, PathBuf};
 
-use cairn_scene::Reconstruction;
+use std::collections::{HashMap, HashSet};
+
+use cairn_core::{Camera, CameraId, ImageId, Point3DId};
+use cairn_scene::{Image, Point3D, Reconstruction};
 
 use crate::IoError;
 
@@ -120,6 +123,31 @@ fn check_writable(rec: &Reconstruction, dir: &Path) -> Result<(), IoError> {
     }
     Ok(())
 }
+
+/// The three readers of one format run in order, each checked against what the one before read, then the
+/// model's consistency as a whole.
+pub(crate) fn read_parts(
+    [cam_path, img_path, pts_path]: [PathBuf; 3],
+    read_cameras: fn(&Path) -> Result<Vec<Camera>, IoError>,
+    read_images: fn(&Path, &HashSet<CameraId>) -> Result<Vec<Image>, IoError>,
+    read_points: PointsReader,
+) -> Result<Reconstruction, IoError> {
+    let cameras = read_cameras(&cam_path)?;
+    let camera_ids: HashSet<CameraId> = cameras.iter().map(|c| c.id).collect();
+    let images = read_images(&img_path, &camera_ids)?;
+    let num_points2d: HashMap<ImageId, usize> = images
+        .iter()
+        .map(|i| (i.id(), i.points2d().len()))
+        .collect();
+    let points = read_points(&pts_path, Some(&num_points2d))?;
+    Reconstruction::from_parts(cameras, images, points).map_err(|source| IoError::Inconsistent {
+        path: pts_path,
+        source,
+    })
+}
+
+type PointsReader =
+    fn(&Path, Option<&HashMap<ImageId, usize>>) -> Result<Vec<(Point3DId, Point3D)>, IoError>;
 
 /// Bytes or lines left to read must hold at least `count` records of `min_size` bytes: guards against
 /// allocating for a corrupt count.

@@ -1,6 +1,6 @@
 //! COLMAP's text model: one record per line (two per image), `#` comments, numbers as `%.17g`.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -16,19 +16,12 @@ use crate::{IoError, fmt_g17, write_atomic};
 
 /// Reads `cameras.txt`, `images.txt` and `points3D.txt` from `dir`.
 pub fn read_text(dir: &Path) -> Result<Reconstruction, IoError> {
-    let [cam_path, img_path, pts_path] = ModelFormat::Text.paths(dir);
-    let cameras = read_cameras_text(&cam_path)?;
-    let camera_ids: HashMap<CameraId, ()> = cameras.iter().map(|c| (c.id, ())).collect();
-    let images = read_images(&img_path, &camera_ids)?;
-    let num_points2d: HashMap<ImageId, usize> = images
-        .iter()
-        .map(|i| (i.id(), i.points2d().len()))
-        .collect();
-    let points = read_points3d_text(&pts_path, Some(&num_points2d))?;
-    Reconstruction::from_parts(cameras, images, points).map_err(|source| IoError::Inconsistent {
-        path: pts_path,
-        source,
-    })
+    super::read_parts(
+        ModelFormat::Text.paths(dir),
+        read_cameras_text,
+        read_images,
+        read_points3d_text,
+    )
 }
 
 /// One data line being parsed: names the file and line in every error.
@@ -182,7 +175,7 @@ pub fn read_cameras_text(path: &Path) -> Result<Vec<Camera>, IoError> {
     Ok(cameras)
 }
 
-fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Image>, IoError> {
+fn read_images(path: &Path, camera_ids: &HashSet<CameraId>) -> Result<Vec<Image>, IoError> {
     let text = read_text_file(path)?;
     let lines = numbered_lines(&text);
     let mut images = Vec::new();
@@ -208,7 +201,7 @@ fn read_images(path: &Path, camera_ids: &HashMap<CameraId, ()>) -> Result<Vec<Im
             return Err(f.err("the line ends where NAME was expected".into()));
         }
         let rotation = quat_from_wxyz(q).map_err(|e| f.err(e.to_string()))?;
-        if !camera_ids.contains_key(&camera_id) {
+        if !camera_ids.contains(&camera_id) {
             return Err(f.err(format!(
                 "image {id} names camera {camera_id}, which cameras.txt does not have"
             )));
