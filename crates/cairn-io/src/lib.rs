@@ -3,6 +3,7 @@
 //! - [`colmap`]: COLMAP's `cameras`, `images` and `points3D` files, text and binary, byte-compatible with
 //!   COLMAP (numbers in text as C's `%.17g`, which round-trips every `f64`). COLMAP ≥ 3.12's extra
 //!   `rigs`/`frames` files are ignored.
+//! - [`course`]: the course's match files (`matchingI.txt`) and `calibration.txt`.
 //! - [`ply`]: PLY point clouds, binary little-endian and ASCII, with xyz, optional rgb and normals.
 //!
 //! Readers validate everything they read and name the file and the line (text) or byte offset (binary)
@@ -11,6 +12,7 @@
 
 mod atomic;
 pub mod colmap;
+pub mod course;
 mod error;
 mod numfmt;
 pub mod ply;
