@@ -1,0 +1,283 @@
+//! The fundamental matrix: normalised 8-point and 7-point solvers, the Sampson error, and its RANSAC
+//! estimator.
+//!
+//! Convention: `x2ᵀ F x1 = 0` for a match `x1 ↔ x2` (pixels of image 1 and image 2, homogeneous), so `F x1` is
+//! the epipolar line of `x1` in image 2.
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+
+use crate::linalg::{
+    Matrix9, Vector9, apply_similarity, det_pencil_cubic, hartley_normalization, matrix_from_rows9,
+    sorted_eigen9, unit_frobenius, with_singular_values,
+};
+use crate::poly::solve_cubic;
+use crate::ransac::Estimator;
+
+/// The row of the epipolar constraint `x2ᵀ F x1 = aᵀ f` for `f` the rows of `F`.
+#[inline]
+pub(crate) fn epipolar_row(x1: &Vector2<f64>, x2: &Vector2<f64>) -> Vector9 {
+    Vector9::from([
+        x2.x * x1.x,
+        x2.x * x1.y,
+        x2.x,
+        x2.y * x1.x,
+        x2.y * x1.y,
+        x2.y,
+        x1.x,
+        x1.y,
+        1.0,
+    ])
+}
+
+/// Accumulates `Σ wᵢ² aᵢ aᵢᵀ` of the epipolar rows.
+pub(crate) fn epipolar_normal_matrix(
+    pairs: impl Iterator<Item = (Vector2<f64>, Vector2<f64>, f64)>,
+) -> Matrix9 {
+    let mut ata = Matrix9::zeros();
+    for (x1, x2, w) in pairs {
+        let a = epipolar_row(&x1, &x2) * w;
+        // Rank-1 update of the upper triangle; mirrored below once.
+        for c in 0..9 {
+            for r in 0..=c {
+                ata[(r, c)] += a[r] * a[c];
+            }
+        }
+    }
+    for c in 0..9 {
+        for r in 0..c {
+            ata[(c, r)] = ata[(r, c)];
+        }
+    }
+    ata
+}
+
+/// The relative size below which a singular value of the design matrix counts as zero: a sample whose
+/// null space is larger than the solver expects is degenerate (e.g. all points on one plane).
+const NULL_SPACE_TOL: f64 = 1e-12;
+
+/// Linear F from `n ≥ 8` pre-normalised matches given as a normal matrix, rank 2 enforced, still in the
+/// normalised frame.
+fn eight_point_from_normal(ata: Matrix9) -> Option<Matrix3<f64>> {
+    let (values, vectors) = sorted_eigen9(ata)?;
+    let largest = values[8].max(1e-300);
+    // Eigenvalues of AᵀA are squared singular values of A: compare against the tolerance squared.
+    if values[1] <= NULL_SPACE_TOL * NULL_SPACE_TOL * largest {
+        return None;
+    }
+    let f = matrix_from_rows9(vectors.column(0).as_slice());
+    with_singular_values(&f, |s| Vector3::new(s[0], s[1], 0.0))
+}
+
+/// The normalised 8-point algorithm (Hartley 1997, "In defense of the eight-point algorithm", PAMI 19(6)).
+///
+/// Solves `x2ᵢᵀ F x1ᵢ = 0` for `n ≥ 8` matches in the least-squares sense (`min ‖A f‖`, `‖f‖ = 1`) after
+/// Hartley normalisation of each image's points, then enforces rank 2 by zeroing the smallest singular value
+/// and undoes the normalisation: `F = T2ᵀ F̂ T1`. Precondition: the points are in general position (not all on
+/// one plane of the scene, not all at one pixel). Writes one candidate, `‖F‖_F = 1`, or none when degenerate.
+pub fn fundamental_8pt(x1: &[Vector2<f64>], x2: &[Vector2<f64>], models: &mut Vec<Matrix3<f64>>) {
+    if x1.len() != x2.len() || x1.len() < 8 {
+        return;
+    }
+    let (Some(t1), Some(t2)) = (
+        hartley_normalization(x1.iter()),
+        hartley_normalization(x2.iter()),
+    ) else {
+        return;
+    };
+    let pairs = x1
+        .iter()
+        .zip(x2)
+        .map(|(a, b)| (apply_similarity(&t1, a), apply_similarity(&t2, b), 1.0));
+    if let Some(f) = eight_point_from_normal(epipolar_normal_matrix(pairs))
+        .and_then(|f| unit_frobenius(t2.transpose() * f * t1))
+    {
+        models.push(f);
+    }
+}
+
+/// The 7-point algorithm (Hartley & Zisserman, "Multiple View Geometry", 2nd ed., §11.1.2).
+///
+/// Seven matches leave a two-dimensional null space `F = α F1 + (1 - α) F2`; the rank constraint
+/// `det F = 0` is a cubic in `α` with one or three real roots, each a candidate (normalised by Hartley's
+/// transform and denormalised as in [`fundamental_8pt`]). Precondition: exactly seven matches in general
+/// position. Writes 0..3 candidates, `‖F‖_F = 1`.
+pub fn fundamental_7pt(x1: &[Vector2<f64>], x2: &[Vector2<f64>], models: &mut Vec<Matrix3<f64>>) {
+    if x1.len() != 7 || x2.len() != 7 {
+        return;
+    }
+    let (Some(t1), Some(t2)) = (
+        hartley_normalization(x1.iter()),
+        hartley_normalization(x2.iter()),
+    ) else {
+        return;
+    };
+    let pairs = x1
+        .iter()
+        .zip(x2)
+        .map(|(a, b)| (apply_similarity(&t1, a), apply_similarity(&t2, b), 1.0));
+    seven_point_from_normal(epipolar_normal_matrix(pairs), &t1, &t2, models);
+}
+
+fn seven_point_from_normal(
+    ata: Matrix9,
+    t1: &Matrix3<f64>,
+    t2: &Matrix3<f64>,
+    models: &mut Vec<Matrix3<f64>>,
+) {
+    let Some((values, vectors)) = sorted_eigen9(ata) else {
+        return;
+    };
+    if values[2] <= NULL_SPACE_TOL * NULL_SPACE_TOL * values[8].max(1e-300) {
+        return;
+    }
+    let f1 = matrix_from_rows9(vectors.column(0).as_slice());
+    let f2 = matrix_from_rows9(vectors.column(1).as_slice());
+    // F = F2 + α (F1 - F2); det is a cubic in α.
+    let d = f1 - f2;
+    let [c3, c2, c1, c0] = det_pencil_cubic(&f2, &d);
+    let mut roots = [0.0; 3];
+    let n = solve_cubic(c3, c2, c1, c0, &mut roots);
+    for &alpha in &roots[..n] {
+        let f = f2 + d * alpha;
+        if let Some(f) = unit_frobenius(t2.transpose() * f * t1) {
+            models.push(f);
+        }
+    }
+}
+
+/// The squared Sampson distance of a match under `F` (Hartley & Zisserman eq. 11.9), in the squared unit
+/// of the coordinates (px² for pixels): the first-order approximation of the squared distance to the nearest
+/// exact match, `(x2ᵀF x1)² / ((F x1)₁² + (F x1)₂² + (Fᵀx2)₁² + (Fᵀx2)₂²)`.
+#[inline]
+pub fn sampson_error_sq(f: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> f64 {
+    let fx1 = f * Vector3::new(x1.x, x1.y, 1.0);
+    let ftx2 = f.transpose() * Vector3::new(x2.x, x2.y, 1.0);
+    let e = x2.x * fx1.x + x2.y * fx1.y + fx1.z;
+    let denom = fx1.x * fx1.x + fx1.y * fx1.y + ftx2.x * ftx2.x + ftx2.y * ftx2.y;
+    if denom > 0.0 {
+        e * e / denom
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Which minimal solver a [`FundamentalEstimator`] samples with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FundamentalMethod {
+    /// 8 matches per sample, one candidate (the course method).
+    #[default]
+    EightPoint,
+    /// 7 matches per sample, up to three candidates: fewer trials for the same confidence.
+    SevenPoint,
+}
+
+/// RANSAC estimator of F from pixel matches; residual: squared Sampson distance in px².
+///
+/// The points are normalised once (Hartley) for the whole run; the local optimisation re-fits with the
+/// 8-point algorithm on the inliers and refines by iteratively reweighted least squares on the Sampson
+/// error (each row weighted by the inverse Sampson denominator of the previous estimate).
+#[derive(Clone, Debug)]
+pub struct FundamentalEstimator<'a> {
+    x1: &'a [Vector2<f64>],
+    x2: &'a [Vector2<f64>],
+    x1n: Vec<Vector2<f64>>,
+    x2n: Vec<Vector2<f64>>,
+    t1: Matrix3<f64>,
+    t2: Matrix3<f64>,
+    method: FundamentalMethod,
+}
+
+impl<'a> FundamentalEstimator<'a> {
+    /// An estimator over matches `x1[i] ↔ x2[i]` (pixels). Lengths must match (the shorter wins otherwise).
+    pub fn new(x1: &'a [Vector2<f64>], x2: &'a [Vector2<f64>], method: FundamentalMethod) -> Self {
+        let n = x1.len().min(x2.len());
+        let (x1, x2) = (&x1[..n], &x2[..n]);
+        let t1 = hartley_normalization(x1.iter()).unwrap_or_else(Matrix3::identity);
+        let t2 = hartley_normalization(x2.iter()).unwrap_or_else(Matrix3::identity);
+        Self {
+            x1,
+            x2,
+            x1n: x1.iter().map(|p| apply_similarity(&t1, p)).collect(),
+            x2n: x2.iter().map(|p| apply_similarity(&t2, p)).collect(),
+            t1,
+            t2,
+            method,
+        }
+    }
+
+    fn denormalize(&self, f: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        unit_frobenius(self.t2.transpose() * f * self.t1)
+    }
+
+    /// Weighted 8-point on `indices`, weights from the Sampson denominators of `weights_from` (or 1).
+    fn weighted_fit(
+        &self,
+        indices: &[usize],
+        weights_from: Option<&Matrix3<f64>>,
+    ) -> Option<Matrix3<f64>> {
+        if indices.len() < 8 {
+            return None;
+        }
+        let pairs = indices.iter().map(|&i| {
+            let w = match weights_from {
+                Some(f) => {
+                    let fx1 = f * Vector3::new(self.x1[i].x, self.x1[i].y, 1.0);
+                    let ftx2 = f.transpose() * Vector3::new(self.x2[i].x, self.x2[i].y, 1.0);
+                    let d = fx1.x * fx1.x + fx1.y * fx1.y + ftx2.x * ftx2.x + ftx2.y * ftx2.y;
+                    if d > 1e-300 { 1.0 / d.sqrt() } else { 0.0 }
+                }
+                None => 1.0,
+            };
+            (self.x1n[i], self.x2n[i], w)
+        });
+        eight_point_from_normal(epipolar_normal_matrix(pairs)).and_then(|f| self.denormalize(&f))
+    }
+}
+
+impl Estimator for FundamentalEstimator<'_> {
+    type Model = Matrix3<f64>;
+
+    fn sample_size(&self) -> usize {
+        match self.method {
+            FundamentalMethod::EightPoint => 8,
+            FundamentalMethod::SevenPoint => 7,
+        }
+    }
+
+    fn num_data(&self) -> usize {
+        self.x1.len()
+    }
+
+    fn solve_minimal(&self, sample: &[usize], models: &mut Vec<Matrix3<f64>>) {
+        let pairs = sample.iter().map(|&i| (self.x1n[i], self.x2n[i], 1.0));
+        let ata = epipolar_normal_matrix(pairs);
+        match self.method {
+            FundamentalMethod::EightPoint => {
+                if let Some(f) = eight_point_from_normal(ata).and_then(|f| self.denormalize(&f)) {
+                    models.push(f);
+                }
+            }
+            FundamentalMethod::SevenPoint => {
+                seven_point_from_normal(ata, &self.t1, &self.t2, models)
+            }
+        }
+    }
+
+    #[inline]
+    fn residual_sq(&self, model: &Matrix3<f64>, index: usize) -> f64 {
+        sampson_error_sq(model, &self.x1[index], &self.x2[index])
+    }
+
+    fn fit_nonminimal(&self, inliers: &[usize], _model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        self.weighted_fit(inliers, None)
+    }
+
+    fn refine(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        let mut f = *model;
+        // A few reweightings converge: the weights change little once F is close.
+        for _ in 0..3 {
+            f = self.weighted_fit(inliers, Some(&f))?;
+        }
+        Some(f)
+    }
+}
