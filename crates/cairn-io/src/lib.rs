@@ -11,6 +11,7 @@
 //! failed write leaves no partial file.
 
 mod atomic;
+pub mod bal;
 pub mod colmap;
 pub mod course;
 mod error;
