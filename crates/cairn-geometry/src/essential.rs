@@ -8,7 +8,7 @@ use nalgebra::{Matrix5, Schur, Vector5};
 
 use cairn_core::{Rigid3, UnitQuaternion};
 
-use crate::fundamental::{epipolar_normal_matrix, epipolar_row, sampson_error_sq};
+use crate::fundamental::{epipolar_row, sampson_error_sq};
 use crate::linalg::{
     Matrix9, gt, matrix_from_rows9, sorted_eigen9, sorted_svd3, unit_frobenius,
     with_singular_values,
@@ -372,8 +372,8 @@ pub fn essential_from_pose(cam2_from_cam1: &Rigid3) -> Option<Matrix3<f64>> {
 
 /// RANSAC estimator of E from matches in normalised image coordinates, sampling with the 5-point solver;
 /// residual: the squared Sampson distance scaled to px² by `px_per_unit` (the focal length in pixels), so
-/// that the threshold is in pixels like the others. The local optimisation re-fits by the 8-point algorithm
-/// projected onto the essential manifold, then reweights by the Sampson denominators.
+/// that the threshold is in pixels like the others. The local optimisation refines on the essential
+/// manifold with [`refine_essential`] (a few steps per re-fit, more for the final refinement).
 #[derive(Clone, Debug)]
 pub struct EssentialEstimator<'a> {
     x1: &'a [Vector2<f64>],
@@ -391,33 +391,6 @@ impl<'a> EssentialEstimator<'a> {
             x2: &x2[..n],
             px_per_unit_sq: px_per_unit * px_per_unit,
         }
-    }
-
-    fn weighted_fit(
-        &self,
-        indices: &[usize],
-        weights_from: Option<&Matrix3<f64>>,
-    ) -> Option<Matrix3<f64>> {
-        if indices.len() < 8 {
-            return None;
-        }
-        let pairs = indices.iter().map(|&i| {
-            let w = match weights_from {
-                Some(e) => {
-                    let ex1 = e * Vector3::new(self.x1[i].x, self.x1[i].y, 1.0);
-                    let etx2 = e.transpose() * Vector3::new(self.x2[i].x, self.x2[i].y, 1.0);
-                    let d = ex1.x * ex1.x + ex1.y * ex1.y + etx2.x * etx2.x + etx2.y * etx2.y;
-                    if d > 1e-300 { 1.0 / d.sqrt() } else { 0.0 }
-                }
-                None => 1.0,
-            };
-            (self.x1[i], self.x2[i], w)
-        });
-        let (values, vectors) = sorted_eigen9(epipolar_normal_matrix(pairs))?;
-        if values[1] <= 1e-24 * values[8].max(1e-300) {
-            return None;
-        }
-        project_to_essential(&matrix_from_rows9(vectors.column(0).as_slice()))
     }
 }
 
@@ -446,15 +419,72 @@ impl Estimator for EssentialEstimator<'_> {
         sampson_error_sq(model, &self.x1[index], &self.x2[index]) * self.px_per_unit_sq
     }
 
-    fn fit_nonminimal(&self, inliers: &[usize], _model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-        self.weighted_fit(inliers, None)
+    fn fit_nonminimal(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        // The linear 8-point fit projected onto the essential manifold is often worse than the 5-point model
+        // it starts from (the projection undoes the least-squares fit); a few manifold steps are not.
+        refine_essential(model, self.x1, self.x2, inliers, 3)
     }
 
     fn refine(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-        let mut e = *model;
-        for _ in 0..3 {
-            e = self.weighted_fit(inliers, Some(&e))?;
-        }
-        Some(e)
+        refine_essential(model, self.x1, self.x2, inliers, 20)
     }
+}
+
+/// The signed Sampson residual `x2ᵀ M x1 / ‖∇‖` (M = E or F), in the unit of the coordinates.
+#[inline]
+pub(crate) fn signed_sampson(m: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> f64 {
+    let mx1 = m * Vector3::new(x1.x, x1.y, 1.0);
+    let mtx2 = m.transpose() * Vector3::new(x2.x, x2.y, 1.0);
+    let e = x2.x * mx1.x + x2.y * mx1.y + mx1.z;
+    let denom = mx1.x * mx1.x + mx1.y * mx1.y + mtx2.x * mtx2.x + mtx2.y * mtx2.y;
+    e / denom.sqrt()
+}
+
+/// Two unit vectors completing `t` (unit) to an orthonormal basis.
+fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let axis = if t.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let b1 = t.cross(&axis).normalize();
+    (b1, t.cross(&b1))
+}
+
+/// Non-linear refinement of an essential matrix: Levenberg-Marquardt on the Sampson distances of the matches
+/// `indices` (normalised coordinates), over the 5-dimensional manifold `E = [t]ₓ R` (`R ← exp([ω]ₓ) R`, `t` on
+/// the unit sphere). Returns the refined `E` (unit norm), or `None` when `e` cannot be decomposed or fewer than
+/// six matches are given.
+pub fn refine_essential(
+    e: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    indices: &[usize],
+    max_iterations: usize,
+) -> Option<Matrix3<f64>> {
+    if indices.len() < 6 || indices.iter().any(|&i| i >= x1.len().min(x2.len())) {
+        return None;
+    }
+    let pose = poses_from_essential(e)?[0];
+    let r0 = pose.rotation.to_rotation_matrix().into_inner();
+    let t0 = pose.translation;
+    let (b1, b2) = tangent_basis(&t0);
+    let model = |p: &nalgebra::SVector<f64, 5>| {
+        let r = nalgebra::Rotation3::new(Vector3::new(p[0], p[1], p[2])).into_inner() * r0;
+        let t = (t0 + b1 * p[3] + b2 * p[4]).normalize();
+        cairn_core::rotation::skew(&t) * r
+    };
+    let (p, _) = crate::lm::levenberg_marquardt(
+        nalgebra::SVector::<f64, 5>::zeros(),
+        indices.len(),
+        max_iterations,
+        |p, out| {
+            let m = model(p);
+            for (o, &i) in out.iter_mut().zip(indices) {
+                *o = signed_sampson(&m, &x1[i], &x2[i]);
+            }
+            out.iter().all(|v| v.is_finite())
+        },
+    )?;
+    unit_frobenius(model(&p))
 }

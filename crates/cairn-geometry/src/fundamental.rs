@@ -174,8 +174,7 @@ pub enum FundamentalMethod {
 /// RANSAC estimator of F from pixel matches; residual: squared Sampson distance in px².
 ///
 /// The points are normalised once (Hartley) for the whole run; the local optimisation re-fits with the
-/// 8-point algorithm on the inliers and refines by iteratively reweighted least squares on the Sampson
-/// error (each row weighted by the inverse Sampson denominator of the previous estimate).
+/// 8-point algorithm on the inliers and refines with [`refine_fundamental`] (Sampson error, rank-2 manifold).
 #[derive(Clone, Debug)]
 pub struct FundamentalEstimator<'a> {
     x1: &'a [Vector2<f64>],
@@ -273,11 +272,57 @@ impl Estimator for FundamentalEstimator<'_> {
     }
 
     fn refine(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-        let mut f = *model;
-        // A few reweightings converge: the weights change little once F is close.
-        for _ in 0..3 {
-            f = self.weighted_fit(inliers, Some(&f))?;
-        }
-        Some(f)
+        refine_fundamental(model, self.x1, self.x2, inliers, 20)
     }
+}
+
+/// Non-linear refinement of a fundamental matrix: Levenberg-Marquardt on the Sampson distances (pixels) of
+/// the matches `indices`, over the rank-2 manifold `F = T2ᵀ U diag(1, s, 0) Vᵀ T1` (Bartoli & Sturm 2004,
+/// "Non-linear estimation of the fundamental matrix with minimal parameters": `U`, `V` rotations updated as
+/// `exp([ω]ₓ) U`, 7 parameters), in Hartley-normalised coordinates for conditioning. Returns the refined `F`
+/// (unit norm), or `None` for fewer than eight matches or an SVD failure.
+pub fn refine_fundamental(
+    f: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    indices: &[usize],
+    max_iterations: usize,
+) -> Option<Matrix3<f64>> {
+    if indices.len() < 8 || indices.iter().any(|&i| i >= x1.len().min(x2.len())) {
+        return None;
+    }
+    let t1 = hartley_normalization(indices.iter().map(|&i| &x1[i]))?;
+    let t2 = hartley_normalization(indices.iter().map(|&i| &x2[i]))?;
+    let f_hat = t2.try_inverse()?.transpose() * f * t1.try_inverse()?;
+    let (mut u0, s, mut v0) = crate::linalg::sorted_svd3(&f_hat)?;
+    if !crate::linalg::gt(s[0], 0.0) {
+        return None;
+    }
+    // F is defined up to sign: flipping U's or V's sign makes both rotations without changing the model.
+    if u0.determinant() < 0.0 {
+        u0 = -u0;
+    }
+    if v0.determinant() < 0.0 {
+        v0 = -v0;
+    }
+    let s0 = s[1] / s[0];
+    let model = |p: &nalgebra::SVector<f64, 7>| {
+        let u = nalgebra::Rotation3::new(Vector3::new(p[0], p[1], p[2])).into_inner() * u0;
+        let v = nalgebra::Rotation3::new(Vector3::new(p[3], p[4], p[5])).into_inner() * v0;
+        let d = Matrix3::from_diagonal(&Vector3::new(1.0, s0 + p[6], 0.0));
+        t2.transpose() * (u * d * v.transpose()) * t1
+    };
+    let (p, _) = crate::lm::levenberg_marquardt(
+        nalgebra::SVector::<f64, 7>::zeros(),
+        indices.len(),
+        max_iterations,
+        |p, out| {
+            let m = model(p);
+            for (o, &i) in out.iter_mut().zip(indices) {
+                *o = crate::essential::signed_sampson(&m, &x1[i], &x2[i]);
+            }
+            out.iter().all(|v| v.is_finite())
+        },
+    )?;
+    unit_frobenius(model(&p))
 }

@@ -39,8 +39,10 @@ fn transfer(h: &Matrix3<f64>, p: &Vector2<f64>) -> Option<Vector2<f64>> {
     (q.z.abs() > 1e-300).then(|| Vector2::new(q.x / q.z, q.y / q.z))
 }
 
-/// The squared symmetric transfer error (Hartley & Zisserman eq. 4.7), in px² for pixels:
-/// `‖x2 - H x1‖² + ‖x1 - H⁻¹ x2‖²` (inhomogeneous distances).
+/// The squared symmetric transfer error (Hartley & Zisserman eq. 4.7), in px² for pixels, as the *mean* of
+/// the two directions: `(‖x2 - H x1‖² + ‖x1 - H⁻¹ x2‖²) / 2` (inhomogeneous distances). The mean, not H&Z's
+/// sum, so that a threshold means the same distance as for a one-sided error and as for the Sampson error of
+/// F and E: the two-view classification compares their inlier counts at one threshold.
 #[inline]
 pub fn symmetric_transfer_error_sq(
     model: &Homography,
@@ -48,7 +50,7 @@ pub fn symmetric_transfer_error_sq(
     x2: &Vector2<f64>,
 ) -> f64 {
     match (transfer(&model.h, x1), transfer(&model.h_inv, x2)) {
-        (Some(a), Some(b)) => (x2 - a).norm_squared() + (x1 - b).norm_squared(),
+        (Some(a), Some(b)) => 0.5 * ((x2 - a).norm_squared() + (x1 - b).norm_squared()),
         _ => f64::INFINITY,
     }
 }

@@ -27,6 +27,7 @@ mod essential;
 mod fundamental;
 mod homography;
 mod linalg;
+mod lm;
 mod poly;
 mod ransac;
 mod triangulation;

@@ -35,10 +35,14 @@ pub fn scene_config(
     points: PointLayout,
 ) -> SceneConfig {
     SceneConfig {
-        num_points: 400,
+        // A deep scene (depths 3..7 for a centre at 5) so that rotation and translation are told apart: with a
+        // shallow one the maximum-likelihood rotation itself wanders by tenths of a degree at 0.5 px.
+        num_points: 600,
         num_cameras: 6,
         layout: CameraLayout::Ring,
         points,
+        scene_radius: 2.0,
+        camera_distance: 5.0,
         noise_px,
         outlier_fraction: observation_outlier_fraction(match_outliers),
         seed,
