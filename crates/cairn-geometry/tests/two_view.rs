@@ -4,7 +4,7 @@ mod common;
 
 use cairn_core::{Rigid3, Vector2};
 use cairn_geometry::*;
-use cairn_testkit::{PointLayout, SceneConfig, SyntheticScene, gaussian_pair};
+use cairn_testkit::{PointLayout, SyntheticScene, gaussian_pair};
 use common::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
