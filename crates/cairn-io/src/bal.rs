@@ -326,7 +326,10 @@ impl<'a> Tokens<'a> {
             Ok(i) => Ok((i, line)),
             Err(_) => Err(self.error_at(
                 line,
-                format!("{}: expected a non-negative integer, found {tok:?}", what()),
+                format!(
+                    "{}: expected a non-negative integer, found {tok:?} (does the header count too many observations?)",
+                    what()
+                ),
             )),
         }
     }

@@ -1,5 +1,6 @@
 //! `cairn`: the command line. One subcommand per stage of the pipeline.
 
+mod ba;
 mod demo;
 mod model;
 
@@ -22,6 +23,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Bundle adjustment of a BAL problem file.
+    Ba(ba::BaArgs),
     /// Inspect and convert COLMAP models.
     Model {
         #[command(subcommand)]
@@ -35,6 +38,7 @@ fn main() {
     let cli = Cli::parse();
     init_logging(cli.verbose);
     let result: Result<()> = match cli.command {
+        Command::Ba(args) => ba::run(args),
         Command::Model { command } => model::run(command),
         Command::Demo(args) => demo::run(args),
     };
