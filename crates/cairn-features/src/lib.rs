@@ -1,0 +1,25 @@
+//! # cairn-features: from photos to verified correspondences
+//!
+//! - [`image`]: grey f32 images from PNG / JPEG / PGM / PPM (8 or 16 bit, grey or colour).
+//! - [`pyramid`]: separable Gaussian blurs and the SIFT scale space.
+//! - [`sift`]: the SIFT detector and descriptor ([`extract_sift`]).
+//! - [`matching`]: brute-force matching as a matrix product, ratio test, mutual check.
+//! - [`pairs`]: exhaustive, sequential and listed pair selection.
+//!
+//! Keypoints are in the input image's pixels with COLMAP's convention: the image corner is (0, 0) and the
+//! first pixel's centre is (0.5, 0.5). Descriptors are uint8, 128 per keypoint, row-major.
+
+pub mod error;
+pub mod image;
+pub mod matching;
+pub mod pairs;
+pub mod pyramid;
+pub mod sift;
+
+pub use error::FeaturesError;
+pub use image::{GrayImage, load_gray};
+pub use matching::{DescriptorMatrix, MatchOptions, match_descriptors};
+pub use pairs::PairSelection;
+pub use sift::{
+    DESCRIPTOR_LEN, Features, Keypoint, Normalization, SiftOptions, extract_sift, extract_sift_file,
+};

@@ -1,0 +1,840 @@
+//! SIFT (Lowe 2004) with VLFeat's and COLMAP's choices as defaults: DoG extrema refined to sub-pixel and
+//! sub-level, peak and edge thresholds, up to two dominant orientations, the 4x4x8 descriptor with
+//! trilinear weights, clip at 0.2, RootSIFT, uint8 quantisation.
+
+use std::f32::consts::PI;
+use std::path::Path;
+
+use rayon::prelude::*;
+
+use crate::FeaturesError;
+use crate::image::{GrayImage, load_gray};
+use crate::pyramid::{Octave, ScaleSpace, build_octaves};
+
+/// Length of a SIFT descriptor.
+pub const DESCRIPTOR_LEN: usize = 128;
+const NBP: usize = 4; // spatial bins per side
+const NBO: usize = 8; // orientation bins
+const ORI_BINS: usize = 36;
+
+/// How descriptors are normalised before quantisation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Normalization {
+    /// Lowe's: unit L2 norm, clip at 0.2, unit L2 norm again.
+    L2,
+    /// RootSIFT (Arandjelović & Zisserman 2012) after Lowe's: unit L1 norm, then element-wise square root,
+    /// so the dot product of two descriptors is the Hellinger kernel. COLMAP's default.
+    L1Root,
+}
+
+/// SIFT options; the defaults are COLMAP 4's `SiftExtractionOptions`.
+#[derive(Debug, Clone)]
+pub struct SiftOptions {
+    /// Images whose larger side exceeds this are shrunk first; keypoints are mapped back (COLMAP: 3200).
+    pub max_image_size: usize,
+    /// Keypoints kept per image, the largest scales first (COLMAP: 8192). Counted before orientations
+    /// are assigned, as COLMAP does, so an image can hold up to `max_num_orientations` times as many.
+    pub max_num_features: usize,
+    /// -1 up-samples the image once for the first octave (finds small features); 0 starts at full size.
+    pub first_octave: i32,
+    pub num_octaves: usize,
+    /// Levels per octave (3).
+    pub octave_resolution: usize,
+    /// Minimum |DoG| at the refined extremum, on intensities in [0, 1] (0.02 / 3).
+    pub peak_threshold: f32,
+    /// Maximum ratio of principal curvatures (10).
+    pub edge_threshold: f32,
+    /// Orientations kept per keypoint, strongest first (2).
+    pub max_num_orientations: usize,
+    /// All orientations 0 (no rotation invariance).
+    pub upright: bool,
+    pub normalization: Normalization,
+}
+
+impl Default for SiftOptions {
+    fn default() -> Self {
+        Self {
+            max_image_size: 3200,
+            max_num_features: 8192,
+            first_octave: -1,
+            num_octaves: 4,
+            octave_resolution: 3,
+            peak_threshold: 0.02 / 3.0,
+            edge_threshold: 10.0,
+            max_num_orientations: 2,
+            upright: false,
+            normalization: Normalization::L1Root,
+        }
+    }
+}
+
+impl SiftOptions {
+    /// Checks every field; [`extract_sift`] calls it.
+    pub fn validate(&self) -> Result<(), FeaturesError> {
+        let bad = |name, reason: &str| {
+            Err(FeaturesError::InvalidOption {
+                name,
+                reason: reason.into(),
+            })
+        };
+        if self.max_image_size < crate::image::MIN_IMAGE_SIDE as usize {
+            return bad("max_image_size", "must be at least 16");
+        }
+        if self.max_num_features == 0 {
+            return bad("max_num_features", "must be positive");
+        }
+        if !(-3..=8).contains(&self.first_octave) {
+            return bad("first_octave", "must be in -3..=8");
+        }
+        if self.num_octaves == 0 || self.octave_resolution == 0 {
+            return bad(
+                "num_octaves",
+                "octaves and octave_resolution must be positive",
+            );
+        }
+        if !self.peak_threshold.is_finite() || self.peak_threshold < 0.0 {
+            return bad("peak_threshold", "must be finite and non-negative");
+        }
+        if !self.edge_threshold.is_finite() || self.edge_threshold <= 1.0 {
+            return bad("edge_threshold", "must be finite and above 1");
+        }
+        if self.max_num_orientations == 0 {
+            return bad("max_num_orientations", "must be at least 1");
+        }
+        Ok(())
+    }
+
+    fn scale_space(&self) -> ScaleSpace {
+        ScaleSpace {
+            first_octave: self.first_octave,
+            num_octaves: self.num_octaves,
+            octave_resolution: self.octave_resolution,
+            sigma0: 1.6,
+            sigma_nominal: 0.5,
+        }
+    }
+}
+
+/// A keypoint in the input image's pixels, COLMAP's convention (first pixel centre at (0.5, 0.5)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Keypoint {
+    pub x: f32,
+    pub y: f32,
+    /// Blur σ of the detection level, in input pixels.
+    pub scale: f32,
+    /// Dominant gradient direction in radians, measured from +x towards +y (image axes, y down).
+    pub orientation: f32,
+}
+
+impl Keypoint {
+    /// COLMAP's 6-column keypoint: `(x, y, a11, a12, a21, a22)` with `A = scale · R(orientation)`.
+    pub fn to_affine(&self) -> [f32; 6] {
+        let (s, c) = self.orientation.sin_cos();
+        [
+            self.x,
+            self.y,
+            self.scale * c,
+            -self.scale * s,
+            self.scale * s,
+            self.scale * c,
+        ]
+    }
+
+    /// From COLMAP's 6 columns (the affine frame reduced to scale and orientation).
+    pub fn from_affine(a: &[f32; 6]) -> Self {
+        let scale = (0.5 * ((a[2] * a[5] - a[3] * a[4]).abs())).sqrt() * std::f32::consts::SQRT_2;
+        Keypoint {
+            x: a[0],
+            y: a[1],
+            scale,
+            orientation: a[4].atan2(a[2]),
+        }
+    }
+}
+
+/// The features of one image: keypoints and their descriptors (`DESCRIPTOR_LEN` bytes each, row-major).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Features {
+    pub width: usize,
+    pub height: usize,
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<u8>,
+}
+
+impl Features {
+    pub fn len(&self) -> usize {
+        self.keypoints.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.keypoints.is_empty()
+    }
+    /// Descriptor `i`.
+    pub fn descriptor(&self, i: usize) -> &[u8] {
+        &self.descriptors[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN]
+    }
+}
+
+/// Reads `path` and extracts its SIFT features.
+pub fn extract_sift_file(path: &Path, opts: &SiftOptions) -> Result<Features, FeaturesError> {
+    let img = load_gray(path)?;
+    extract_sift(&img, opts)
+}
+
+/// Extracts SIFT features from a grey image with intensities in [0, 1]. Deterministic: the same image and
+/// options give the same features in the same order, whatever the number of threads.
+pub fn extract_sift(img: &GrayImage, opts: &SiftOptions) -> Result<Features, FeaturesError> {
+    opts.validate()?;
+    let (w0, h0) = (img.width, img.height);
+    let longest = w0.max(h0);
+    let shrunk;
+    let work = if longest > opts.max_image_size {
+        let s = opts.max_image_size as f64 / longest as f64;
+        let w = ((w0 as f64 * s).round() as usize).max(1);
+        let h = ((h0 as f64 * s).round() as usize).max(1);
+        shrunk = img.resize_area(w, h);
+        &shrunk
+    } else {
+        img
+    };
+    // Continuous coordinates scale by the size ratio: both images span the same [0, w] x [0, h] rectangle.
+    let sx = w0 as f32 / work.width as f32;
+    let sy = h0 as f32 / work.height as f32;
+
+    let ss = opts.scale_space();
+    let octaves = build_octaves(work, &ss);
+    let mut cands: Vec<Candidate> = octaves
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(oi, oct)| detect_octave(oct, oi, &ss, opts))
+        .collect();
+    // Keep the largest scales (COLMAP's rule); ties broken by position so the result is deterministic.
+    if cands.len() > opts.max_num_features {
+        cands.sort_by(|a, b| {
+            b.sigma_in
+                .total_cmp(&a.sigma_in)
+                .then(a.octave.cmp(&b.octave))
+                .then(a.y.total_cmp(&b.y))
+                .then(a.x.total_cmp(&b.x))
+        });
+        cands.truncate(opts.max_num_features);
+        cands.sort_by(|a, b| {
+            a.octave
+                .cmp(&b.octave)
+                .then(a.level.cmp(&b.level))
+                .then(a.y.total_cmp(&b.y))
+                .then(a.x.total_cmp(&b.x))
+        });
+    }
+
+    let mut keypoints = Vec::with_capacity(cands.len() * 2);
+    let mut descriptors = Vec::with_capacity(cands.len() * 2 * DESCRIPTOR_LEN);
+    for (oi, oct) in octaves.iter().enumerate() {
+        for level in 0..oct.gauss.len() {
+            let group: Vec<&Candidate> = cands
+                .iter()
+                .filter(|c| c.octave == oi && c.level == level)
+                .collect();
+            if group.is_empty() {
+                continue;
+            }
+            let grad = gradient_polar(&oct.gauss[level]);
+            let step = (oct.index as f32).exp2();
+            let described: Vec<Vec<(Keypoint, [u8; DESCRIPTOR_LEN])>> = group
+                .par_iter()
+                .map(|c| {
+                    let mut out = Vec::with_capacity(opts.max_num_orientations);
+                    let mut angles = [0.0f32; 4];
+                    let n = if opts.upright {
+                        1
+                    } else {
+                        orientations(&grad, oct.width(), oct.height(), c, &mut angles)
+                    };
+                    for &angle in angles.iter().take(n.min(opts.max_num_orientations)) {
+                        let desc = descriptor(&grad, oct.width(), oct.height(), c, angle, opts);
+                        let kp = Keypoint {
+                            x: (c.x * step + 0.5) * sx,
+                            y: (c.y * step + 0.5) * sy,
+                            scale: c.sigma_oct * step * 0.5 * (sx + sy),
+                            orientation: angle,
+                        };
+                        out.push((kp, desc));
+                    }
+                    out
+                })
+                .collect();
+            for (kp, d) in described.into_iter().flatten() {
+                keypoints.push(kp);
+                descriptors.extend_from_slice(&d);
+            }
+        }
+    }
+    Ok(Features {
+        width: w0,
+        height: h0,
+        keypoints,
+        descriptors,
+    })
+}
+
+/// A refined DoG extremum in its octave's pixel indices.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    octave: usize,
+    /// The Gaussian level nearest the refined scale (orientation and descriptor use its gradients).
+    level: usize,
+    x: f32,
+    y: f32,
+    sigma_oct: f32,
+    /// σ in the working image's pixels, for the keep-the-largest rule.
+    sigma_in: f32,
+}
+
+// Neighbour offsets read clearer as indices than as zipped iterators.
+#[allow(clippy::needless_range_loop)]
+#[inline(never)]
+fn detect_octave(oct: &Octave, oi: usize, ss: &ScaleSpace, opts: &SiftOptions) -> Vec<Candidate> {
+    let (w, h) = (oct.width(), oct.height());
+    let s_count = ss.octave_resolution;
+    // VLFeat screens with 80% of the peak threshold before refinement, which may raise the value.
+    let pre = 0.8 * opts.peak_threshold;
+    let mut found = Vec::new();
+    let mut mask = vec![0u8; w];
+    for s in 1..=s_count {
+        let (d0, d1, d2) = (&oct.dog[s - 1].data, &oct.dog[s].data, &oct.dog[s + 1].data);
+        for y in 1..h - 1 {
+            let row = y * w;
+            // Branch-free screen (SIMD-friendly): above threshold and beyond the four in-level neighbours.
+            // Few pixels pass, and only those get the full 26-neighbour test.
+            let c = &d1[row..row + w];
+            let up = &d1[row - w..row];
+            let down = &d1[row + w..row + 2 * w];
+            for x in 1..w - 1 {
+                let v = c[x];
+                let is_max =
+                    (v >= pre) & (v > c[x - 1]) & (v > c[x + 1]) & (v > up[x]) & (v > down[x]);
+                let is_min =
+                    (v <= -pre) & (v < c[x - 1]) & (v < c[x + 1]) & (v < up[x]) & (v < down[x]);
+                mask[x] = (is_max | is_min) as u8;
+            }
+            for x in 1..w - 1 {
+                if mask[x] == 0 {
+                    continue;
+                }
+                let i = row + x;
+                if !is_extremum(d1[i], i, w, d0, d1, d2) {
+                    continue;
+                }
+                if let Some(c) = refine(oct, oi, s, x, y, ss, opts) {
+                    found.push(c);
+                }
+            }
+        }
+    }
+    found
+}
+
+#[inline]
+fn is_extremum(v: f32, i: usize, w: usize, d0: &[f32], d1: &[f32], d2: &[f32]) -> bool {
+    let offs = [
+        i - w - 1,
+        i - w,
+        i - w + 1,
+        i - 1,
+        i,
+        i + 1,
+        i + w - 1,
+        i + w,
+        i + w + 1,
+    ];
+    if v > 0.0 {
+        offs.iter()
+            .all(|&j| d0[j] < v && d2[j] < v && (j == i || d1[j] < v))
+    } else {
+        offs.iter()
+            .all(|&j| d0[j] > v && d2[j] > v && (j == i || d1[j] > v))
+    }
+}
+
+/// Newton steps on the DoG's quadratic model (Lowe §4); moves to the neighbouring pixel while the offset
+/// exceeds 0.6, at most 5 times, then applies the contrast and edge tests.
+#[inline(never)]
+fn refine(
+    oct: &Octave,
+    oi: usize,
+    s: usize,
+    x0: usize,
+    y0: usize,
+    ss: &ScaleSpace,
+    opts: &SiftOptions,
+) -> Option<Candidate> {
+    let (w, h) = (oct.width(), oct.height());
+    let (mut x, mut y) = (x0, y0);
+    let mut b = [0.0f32; 3];
+    let mut g = [0.0f32; 3];
+    let mut hxx = 0.0;
+    let mut hyy = 0.0;
+    let mut hxy = 0.0;
+    let mut v = 0.0;
+    for _ in 0..5 {
+        let d0 = &oct.dog[s - 1].data;
+        let d1 = &oct.dog[s].data;
+        let d2 = &oct.dog[s + 1].data;
+        let i = y * w + x;
+        let at = |d: &[f32], dx: isize, dy: isize| d[(i as isize + dy * w as isize + dx) as usize];
+        v = d1[i];
+        g = [
+            0.5 * (at(d1, 1, 0) - at(d1, -1, 0)),
+            0.5 * (at(d1, 0, 1) - at(d1, 0, -1)),
+            0.5 * (d2[i] - d0[i]),
+        ];
+        hxx = at(d1, 1, 0) + at(d1, -1, 0) - 2.0 * v;
+        hyy = at(d1, 0, 1) + at(d1, 0, -1) - 2.0 * v;
+        let hss = d2[i] + d0[i] - 2.0 * v;
+        hxy = 0.25 * (at(d1, 1, 1) - at(d1, -1, 1) - at(d1, 1, -1) + at(d1, -1, -1));
+        let hxs = 0.25 * (at(d2, 1, 0) - at(d2, -1, 0) - at(d0, 1, 0) + at(d0, -1, 0));
+        let hys = 0.25 * (at(d2, 0, 1) - at(d2, 0, -1) - at(d0, 0, 1) + at(d0, 0, -1));
+        let hm = [[hxx, hxy, hxs], [hxy, hyy, hys], [hxs, hys, hss]];
+        b = solve3(&hm, &[-g[0], -g[1], -g[2]])?;
+        let dx = if b[0] > 0.6 && x < w - 2 {
+            1
+        } else if b[0] < -0.6 && x > 1 {
+            -1
+        } else {
+            0
+        };
+        let dy = if b[1] > 0.6 && y < h - 2 {
+            1
+        } else if b[1] < -0.6 && y > 1 {
+            -1
+        } else {
+            0
+        };
+        if dx == 0 && dy == 0 {
+            break;
+        }
+        x = (x as isize + dx) as usize;
+        y = (y as isize + dy) as usize;
+    }
+    if b.iter().any(|v| v.abs() >= 1.5 || !v.is_finite()) {
+        return None;
+    }
+    let peak = v + 0.5 * (g[0] * b[0] + g[1] * b[1] + g[2] * b[2]);
+    if peak.abs() < opts.peak_threshold {
+        return None;
+    }
+    let det = hxx * hyy - hxy * hxy;
+    let tr = hxx + hyy;
+    let r = opts.edge_threshold;
+    if det <= 0.0 || tr * tr / det >= (r + 1.0) * (r + 1.0) / r {
+        return None;
+    }
+    let xf = x as f32 + b[0];
+    let yf = y as f32 + b[1];
+    let sf = s as f32 + b[2];
+    if xf < 0.0 || yf < 0.0 || xf > (w - 1) as f32 || yf > (h - 1) as f32 {
+        return None;
+    }
+    let sigma_oct = ss.sigma(sf);
+    let level = (sf.round().max(0.0) as usize).min(oct.gauss.len() - 1);
+    Some(Candidate {
+        octave: oi,
+        level,
+        x: xf,
+        y: yf,
+        sigma_oct,
+        sigma_in: sigma_oct * (oct.index as f32).exp2(),
+    })
+}
+
+/// Solves the 3x3 system by Gaussian elimination with partial pivoting; `None` when singular.
+#[allow(clippy::needless_range_loop)]
+fn solve3(a: &[[f32; 3]; 3], b: &[f32; 3]) -> Option<[f32; 3]> {
+    let mut m = [
+        [a[0][0], a[0][1], a[0][2], b[0]],
+        [a[1][0], a[1][1], a[1][2], b[1]],
+        [a[2][0], a[2][1], a[2][2], b[2]],
+    ];
+    for c in 0..3 {
+        let p = (c..3).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        if m[p][c].abs() < 1e-10 {
+            return None;
+        }
+        m.swap(c, p);
+        for r in c + 1..3 {
+            let f = m[r][c] / m[c][c];
+            for k in c..4 {
+                m[r][k] -= f * m[c][k];
+            }
+        }
+    }
+    let mut x = [0.0f32; 3];
+    for r in (0..3).rev() {
+        let mut s = m[r][3];
+        for k in r + 1..3 {
+            s -= m[r][k] * x[k];
+        }
+        x[r] = s / m[r][r];
+    }
+    Some(x)
+}
+
+/// Gradient magnitude and direction (in [0, 2π)) of every pixel by central differences (one-sided at the
+/// border, as VLFeat), as two planes. The interior loop is branch-free so it runs in SIMD lanes.
+struct Gradient {
+    mag: Vec<f32>,
+    ang: Vec<f32>,
+}
+
+#[inline(never)]
+fn gradient_polar(img: &GrayImage) -> Gradient {
+    let (w, h) = (img.width, img.height);
+    let mut mag = vec![0.0f32; w * h];
+    let mut ang = vec![0.0f32; w * h];
+    mag.par_chunks_mut(w)
+        .zip(ang.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (mrow, arow))| {
+            let c = img.row(y);
+            let up = img.row(y.saturating_sub(1));
+            let down = img.row((y + 1).min(h - 1));
+            let fy = if y == 0 || y == h - 1 { 1.0 } else { 0.5 };
+            // Interior columns: gx from the row's neighbours, gy from the rows above and below.
+            for x in 1..w - 1 {
+                let gx = 0.5 * (c[x + 1] - c[x - 1]);
+                let gy = fy * (down[x] - up[x]);
+                mrow[x] = (gx * gx + gy * gy).sqrt();
+                arow[x] = fast_atan2_2pi(gy, gx);
+            }
+            for x in [0, w - 1] {
+                let gx = if x == 0 {
+                    c[1] - c[0]
+                } else {
+                    c[w - 1] - c[w - 2]
+                };
+                let gy = fy * (down[x] - up[x]);
+                mrow[x] = (gx * gx + gy * gy).sqrt();
+                arow[x] = fast_atan2_2pi(gy, gx);
+            }
+        });
+    Gradient { mag, ang }
+}
+
+/// atan2 in [0, 2π) with a polynomial for the arctangent on [0, 1] (error below 1e-5 rad): several times
+/// cheaper than `f32::atan2`, precise far below a histogram bin, and written with selects only so a loop
+/// over it vectorises.
+#[inline(always)]
+fn fast_atan2_2pi(y: f32, x: f32) -> f32 {
+    let ax = x.abs();
+    let ay = y.abs();
+    let mx = ax.max(ay);
+    let a = ax.min(ay) / mx.max(f32::MIN_POSITIVE);
+    let s = a * a;
+    let mut r = ((((-0.013_480_47 * s + 0.057_477_314) * s - 0.121_239_07) * s + 0.195_635_52) * s
+        - 0.332_994_57)
+        * s
+        * a
+        + 0.999_995_6 * a;
+    r = if ay > ax { 0.5 * PI - r } else { r };
+    r = if x < 0.0 { PI - r } else { r };
+    r = if y < 0.0 { 2.0 * PI - r } else { r };
+    if r >= 2.0 * PI { 0.0 } else { r }
+}
+
+/// The window's Gaussian weights along one axis: `exp(-(i - c)² / (2σ²))` for `i` in `lo..=hi`.
+fn axis_weights(lo: isize, hi: isize, c: f32, sigma: f32, out: &mut [f32]) {
+    let inv = -1.0 / (2.0 * sigma * sigma);
+    for (k, o) in out.iter_mut().enumerate().take((hi - lo + 1) as usize) {
+        let d = (lo + k as isize) as f32 - c;
+        *o = (d * d * inv).exp();
+    }
+}
+
+/// Dominant orientations (VLFeat): a 36-bin histogram of gradient directions weighted by magnitude and a
+/// Gaussian of 1.5σ, smoothed six times, peaks within 80% of the maximum, each refined by a parabola.
+/// Writes up to 4 angles, strongest first, and returns their count.
+#[inline(never)]
+fn orientations(grad: &Gradient, w: usize, h: usize, c: &Candidate, out: &mut [f32; 4]) -> usize {
+    let sigmaw = 1.5 * c.sigma_oct;
+    let rad = (3.0 * sigmaw).floor().max(1.0) as isize;
+    let xi = c.x.round() as isize;
+    let yi = c.y.round() as isize;
+    let (x0, x1) = ((xi - rad).max(0), (xi + rad).min(w as isize - 1));
+    let (y0, y1) = ((yi - rad).max(0), (yi + rad).min(h as isize - 1));
+    let mut wx = [0.0f32; 160];
+    let mut wy = [0.0f32; 160];
+    if (x1 - x0 + 1) as usize > wx.len() || (y1 - y0 + 1) as usize > wy.len() || x1 < x0 || y1 < y0
+    {
+        return 0;
+    }
+    axis_weights(x0, x1, c.x, sigmaw, &mut wx);
+    axis_weights(y0, y1, c.y, sigmaw, &mut wy);
+    let r2max = (rad * rad) as f32 + 0.6;
+    let mut hist = [0.0f32; ORI_BINS];
+    let bins_per_rad = ORI_BINS as f32 / (2.0 * PI);
+    for yy in y0..=y1 {
+        let dy = yy as f32 - c.y;
+        let wyy = wy[(yy - y0) as usize];
+        let mrow = &grad.mag[yy as usize * w..(yy as usize + 1) * w];
+        let arow = &grad.ang[yy as usize * w..(yy as usize + 1) * w];
+        for xx in x0..=x1 {
+            let dx = xx as f32 - c.x;
+            if dx * dx + dy * dy >= r2max {
+                continue;
+            }
+            let (m, a) = (mrow[xx as usize], arow[xx as usize]);
+            let wgt = m * wyy * wx[(xx - x0) as usize];
+            // Linear interpolation between the two nearest bin centres.
+            let fbin = a * bins_per_rad + 0.5;
+            let b = fbin as usize;
+            let r = fbin - b as f32;
+            // Bin b - 1 (mod 36) and b share the weight; b is in 0..=36.
+            let bi = (b + ORI_BINS - 1) % ORI_BINS;
+            hist[bi] += (1.0 - r) * wgt;
+            hist[(bi + 1) % ORI_BINS] += r * wgt;
+        }
+    }
+    for _ in 0..6 {
+        let prev = hist;
+        for i in 0..ORI_BINS {
+            hist[i] =
+                (prev[(i + ORI_BINS - 1) % ORI_BINS] + prev[i] + prev[(i + 1) % ORI_BINS]) / 3.0;
+        }
+    }
+    let max = hist.iter().copied().fold(0.0f32, f32::max);
+    if max <= 0.0 {
+        return 0;
+    }
+    let mut peaks: Vec<(f32, f32)> = Vec::with_capacity(4);
+    for i in 0..ORI_BINS {
+        let hm = hist[(i + ORI_BINS - 1) % ORI_BINS];
+        let h0 = hist[i];
+        let hp = hist[(i + 1) % ORI_BINS];
+        if h0 > 0.8 * max && h0 > hm && h0 > hp {
+            let den = hp + hm - 2.0 * h0;
+            let di = if den.abs() > 0.0 {
+                -0.5 * (hp - hm) / den
+            } else {
+                0.0
+            };
+            let th = 2.0 * PI * (i as f32 + di + 0.5) / ORI_BINS as f32;
+            peaks.push((h0, th.rem_euclid(2.0 * PI)));
+        }
+    }
+    peaks.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.total_cmp(&b.1)));
+    let n = peaks.len().min(4);
+    for (o, p) in out.iter_mut().zip(&peaks) {
+        *o = p.1;
+    }
+    n
+}
+
+/// The 4x4x8 descriptor (VLFeat's construction): bins of 3σ pixels, a Gaussian window of half the
+/// descriptor width, each gradient spread over the 8 nearest (x, y, θ) bins with trilinear weights.
+#[inline(never)]
+fn descriptor(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    angle: f32,
+    opts: &SiftOptions,
+) -> [u8; DESCRIPTOR_LEN] {
+    const MAGNIF: f32 = 3.0;
+    let sbp = MAGNIF * c.sigma_oct;
+    let rad = (std::f32::consts::SQRT_2 * sbp * (NBP as f32 + 1.0) * 0.5 + 0.5).floor() as isize;
+    let xi = c.x.round() as isize;
+    let yi = c.y.round() as isize;
+    let (x0, x1) = ((xi - rad).max(1), (xi + rad).min(w as isize - 2));
+    let (y0, y1) = ((yi - rad).max(1), (yi + rad).min(h as isize - 2));
+    // Padded histogram: spatial bins -1..=4 and orientation bins 0..=8 so the trilinear spread needs no
+    // branches; the border cells are discarded afterwards.
+    const PX: usize = NBP + 2;
+    const PT: usize = NBO + 1;
+    let mut hist = [0.0f32; PX * PX * PT];
+    let (st, ct) = angle.sin_cos();
+    let inv_sbp = 1.0 / sbp;
+    // Window σ = NBP / 2 bins, i.e. 2 · sbp pixels; separable in (x, y) because rotation keeps distances.
+    let wsig = 0.5 * NBP as f32 * sbp;
+    let mut wx = [0.0f32; 512];
+    let mut wy = [0.0f32; 512];
+    if x1 < x0 || y1 < y0 || (x1 - x0 + 1) as usize > wx.len() || (y1 - y0 + 1) as usize > wy.len()
+    {
+        return [0u8; DESCRIPTOR_LEN];
+    }
+    axis_weights(x0, x1, c.x, wsig, &mut wx);
+    axis_weights(y0, y1, c.y, wsig, &mut wy);
+    let half = NBP as f32 * 0.5;
+    let nbo_per_rad = NBO as f32 / (2.0 * PI);
+    for yy in y0..=y1 {
+        let dy = yy as f32 - c.y;
+        let wyy = wy[(yy - y0) as usize];
+        let mrow = &grad.mag[yy as usize * w..(yy as usize + 1) * w];
+        let arow = &grad.ang[yy as usize * w..(yy as usize + 1) * w];
+        for xx in x0..=x1 {
+            let dx = xx as f32 - c.x;
+            // Position in bin units, rotated into the keypoint's frame, origin at the window's corner.
+            let nx = (ct * dx + st * dy) * inv_sbp + half;
+            let ny = (-st * dx + ct * dy) * inv_sbp + half;
+            if nx <= -0.5 || ny <= -0.5 || nx >= NBP as f32 + 0.5 || ny >= NBP as f32 + 0.5 {
+                continue;
+            }
+            let (m, a) = (mrow[xx as usize], arow[xx as usize]);
+            let mut t = (a - angle) * nbo_per_rad;
+            if t < 0.0 {
+                t += NBO as f32;
+            }
+            if t >= NBO as f32 {
+                t -= NBO as f32;
+            }
+            let mag = m * wyy * wx[(xx - x0) as usize];
+            // Bin centres at 0.5, 1.5, ...: the lower neighbour of nx is floor(nx - 0.5), computed as a
+            // truncation of the positive nx + 0.5 (floorf is a libm call without SSE4.1).
+            let ixf = (nx + 0.5) as i32;
+            let iyf = (ny + 0.5) as i32;
+            let it = t as i32;
+            let rx = nx + 0.5 - ixf as f32;
+            let ry = ny + 0.5 - iyf as f32;
+            let rt = t - it as f32;
+            let ix = ixf as usize;
+            let iy = iyf as usize;
+            let it = (it as usize).min(NBO - 1);
+            let base = (iy * PX + ix) * PT + it;
+            let v00 = mag * (1.0 - ry) * (1.0 - rx);
+            let v01 = mag * (1.0 - ry) * rx;
+            let v10 = mag * ry * (1.0 - rx);
+            let v11 = mag * ry * rx;
+            for (off, v) in [(0, v00), (PT, v01), (PX * PT, v10), (PX * PT + PT, v11)] {
+                hist[base + off] += v * (1.0 - rt);
+                hist[base + off + 1] += v * rt;
+            }
+        }
+    }
+    let mut d = [0.0f32; DESCRIPTOR_LEN];
+    for by in 0..NBP {
+        for bx in 0..NBP {
+            let cell = ((by + 1) * PX + bx + 1) * PT;
+            for t in 0..NBO {
+                let mut v = hist[cell + t];
+                if t == 0 {
+                    // Orientation bin 8 is bin 0 wrapped around.
+                    v += hist[cell + NBO];
+                }
+                d[(by * NBP + bx) * NBO + t] = v;
+            }
+        }
+    }
+    normalize_and_quantize(&mut d, opts.normalization)
+}
+
+/// Lowe's normalise / clip 0.2 / renormalise, then RootSIFT if asked, then COLMAP's uint8 quantisation
+/// `min(255, round(512 v))` (components of a unit vector rarely exceed 0.5).
+fn normalize_and_quantize(
+    d: &mut [f32; DESCRIPTOR_LEN],
+    norm: Normalization,
+) -> [u8; DESCRIPTOR_LEN] {
+    let l2 = |d: &[f32]| d.iter().map(|v| v * v).sum::<f32>().sqrt();
+    let n = l2(d);
+    if n > 0.0 {
+        for v in d.iter_mut() {
+            *v = (*v / n).min(0.2);
+        }
+        let n = l2(d);
+        if n > 0.0 {
+            for v in d.iter_mut() {
+                *v /= n;
+            }
+        }
+    }
+    if norm == Normalization::L1Root {
+        let l1: f32 = d.iter().sum();
+        if l1 > 0.0 {
+            for v in d.iter_mut() {
+                *v = (*v / l1).sqrt();
+            }
+        }
+    }
+    let mut out = [0u8; DESCRIPTOR_LEN];
+    for (o, &v) in out.iter_mut().zip(d.iter()) {
+        *o = (512.0 * v).round().clamp(0.0, 255.0) as u8;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_atan2_matches_std() {
+        let mut worst = 0.0f32;
+        for i in 0..2000 {
+            let t = i as f32 * 0.0031 - 3.1;
+            for r in [0.01f32, 1.0, 7.0] {
+                let (y, x) = (r * t.sin(), r * t.cos());
+                let want = y.atan2(x).rem_euclid(2.0 * PI);
+                let got = fast_atan2_2pi(y, x);
+                let mut e = (want - got).abs();
+                e = e.min(2.0 * PI - e);
+                worst = worst.max(e);
+            }
+        }
+        assert!(worst < 2e-5, "{worst}");
+    }
+
+    #[test]
+    fn affine_round_trip() {
+        let k = Keypoint {
+            x: 10.5,
+            y: 3.25,
+            scale: 2.5,
+            orientation: 0.7,
+        };
+        let back = Keypoint::from_affine(&k.to_affine());
+        assert!((back.scale - 2.5).abs() < 1e-5 && (back.orientation - 0.7).abs() < 1e-5);
+    }
+
+    /// A bright Gaussian blob of σ_b is a DoG extremum at σ ≈ σ_b, at its centre.
+    #[test]
+    fn blob_is_found_at_its_centre_and_scale() {
+        let (w, h) = (96, 80);
+        let (cx, cy, sb) = (40.5f32, 37.5f32, 4.0f32);
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32 + 0.5, (i / w) as f32 + 0.5);
+                0.2 + 0.6 * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * sb * sb)).exp()
+            })
+            .collect();
+        let img = GrayImage::from_vec(w, h, data).unwrap();
+        let f = extract_sift(&img, &SiftOptions::default()).unwrap();
+        let best = f
+            .keypoints
+            .iter()
+            .min_by(|a, b| {
+                let da = (a.x - cx).hypot(a.y - cy);
+                let db = (b.x - cx).hypot(b.y - cy);
+                da.total_cmp(&db)
+            })
+            .expect("a keypoint");
+        assert!(
+            (best.x - cx).abs() < 0.2 && (best.y - cy).abs() < 0.2,
+            "{best:?}"
+        );
+        // A blob of σ_b responds most to DoG σ ≈ σ_b (within the pyramid's discretisation).
+        assert!(best.scale > 0.7 * sb && best.scale < 1.4 * sb, "{best:?}");
+        assert_eq!(f.descriptors.len(), f.keypoints.len() * DESCRIPTOR_LEN);
+    }
+
+    #[test]
+    fn options_are_validated() {
+        let o = SiftOptions {
+            peak_threshold: f32::NAN,
+            ..Default::default()
+        };
+        assert!(o.validate().is_err());
+        let o = SiftOptions {
+            max_num_features: 0,
+            ..Default::default()
+        };
+        assert!(o.validate().is_err());
+    }
+}
