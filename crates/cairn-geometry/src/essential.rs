@@ -10,8 +10,7 @@ use cairn_core::{Rigid3, UnitQuaternion};
 
 use crate::fundamental::{epipolar_row, sampson_error_sq};
 use crate::linalg::{
-    Matrix9, gt, matrix_from_rows9, sorted_eigen9, sorted_svd3, unit_frobenius,
-    with_singular_values,
+    gt, matrix_from_rows9, null_space9, sorted_svd3, unit_frobenius, with_singular_values,
 };
 use crate::ransac::Estimator;
 use crate::triangulation::{depth, triangulate_two_view};
@@ -113,22 +112,55 @@ pub fn essential_5pt(x1: &[Vector2<f64>], x2: &[Vector2<f64>], models: &mut Vec<
     if x1.len() != 5 || x2.len() != 5 {
         return;
     }
-    let mut ata = Matrix9::zeros();
-    for (a, b) in x1.iter().zip(x2) {
-        let r = epipolar_row(a, b);
-        ata += r * r.transpose();
+    let mut a = [[0.0; 9]; 5];
+    for (row, (p, q)) in a.iter_mut().zip(x1.iter().zip(x2)) {
+        *row = epipolar_row(p, q).into();
     }
-    essential_5pt_from_normal(ata, models);
+    let mut null = [[0.0; 9]; 4];
+    if null_space9(&mut a, &mut null, 1e-10) {
+        essential_5pt_from_basis(&mix_basis(&null), models);
+    }
 }
 
-fn essential_5pt_from_normal(ata: Matrix9, models: &mut Vec<Matrix3<f64>>) {
-    let Some((values, vectors)) = sorted_eigen9(ata) else {
-        return;
-    };
-    if values[4] <= 1e-24 * values[8].max(1e-300) {
-        return;
+/// A fixed generic orthogonal mixing (a Householder reflection `I - 2uuᵀ`) of a null-space basis.
+///
+/// The parametrisation `E = x X + y Y + z Z + W` misses every solution with no `W` component. The basis from
+/// elimination has a unit entry in its own free column and zeros in the others', so a true E with a zero in
+/// `W`'s free column (structural zeros are common: a rotation about the vertical with a horizontal baseline)
+/// would be lost; after a generic mixing that needs a coincidence, not a structure.
+/// Orthonormalised first (modified Gram-Schmidt), which conditions the polynomial system like the
+/// eigenvector basis would.
+fn mix_basis(v: &[[f64; 9]; 4]) -> [Matrix3<f64>; 4] {
+    const U: [f64; 4] = [0.312_5, -0.571_3, 0.233_9, 0.722_6];
+    let mut v = *v;
+    for i in 0..4 {
+        for j in 0..i {
+            let vj = v[j];
+            let d: f64 = v[i].iter().zip(&vj).map(|(a, b)| a * b).sum();
+            for (a, b) in v[i].iter_mut().zip(&vj) {
+                *a -= d * b;
+            }
+        }
+        let n = v[i].iter().map(|x| x * x).sum::<f64>().sqrt();
+        for x in v[i].iter_mut() {
+            *x /= n;
+        }
     }
-    let basis = [0, 1, 2, 3].map(|k| matrix_from_rows9(vectors.column(k).as_slice()));
+    let norm_sq: f64 = U.iter().map(|u| u * u).sum();
+    std::array::from_fn(|i| {
+        let mut m = [0.0; 9];
+        for (j, vj) in v.iter().enumerate() {
+            let q = f64::from(u8::from(i == j)) - 2.0 * U[i] * U[j] / norm_sq;
+            for (mk, vk) in m.iter_mut().zip(vj) {
+                *mk += q * vk;
+            }
+        }
+        matrix_from_rows9(&m)
+    })
+}
+
+/// The 5-point solutions `E = x X + y Y + z Z + W` from a basis `[X, Y, Z, W]` of the null space.
+fn essential_5pt_from_basis(basis: &[Matrix3<f64>; 4], models: &mut Vec<Matrix3<f64>>) {
     // E(x, y, z) entries as linear polynomials: x X + y Y + z Z + W.
     let mut e = [[[0.0; 20]; 3]; 3];
     for (r, row) in e.iter_mut().enumerate() {
@@ -248,7 +280,8 @@ fn essential_5pt_from_normal(ata: Matrix9, models: &mut Vec<Matrix3<f64>>) {
     if !action.iter().all(|v| v.is_finite()) {
         return;
     }
-    let Some(schur) = Schur::try_new(action, f64::EPSILON, 1000) else {
+    // A relative 1e-13 is ample (the local optimisation refines the winner) and saves Schur sweeps.
+    let Some(schur) = Schur::try_new(action, 1e-13, 1000) else {
         return;
     };
     for lambda in schur.complex_eigenvalues().iter() {
@@ -406,12 +439,14 @@ impl Estimator for EssentialEstimator<'_> {
     }
 
     fn solve_minimal(&self, sample: &[usize], models: &mut Vec<Matrix3<f64>>) {
-        let mut ata = Matrix9::zeros();
-        for &i in sample {
-            let r = epipolar_row(&self.x1[i], &self.x2[i]);
-            ata += r * r.transpose();
+        let mut a = [[0.0; 9]; 5];
+        for (row, &i) in a.iter_mut().zip(sample) {
+            *row = epipolar_row(&self.x1[i], &self.x2[i]).into();
         }
-        essential_5pt_from_normal(ata, models);
+        let mut null = [[0.0; 9]; 4];
+        if null_space9(&mut a, &mut null, 1e-10) {
+            essential_5pt_from_basis(&mix_basis(&null), models);
+        }
     }
 
     #[inline]

@@ -6,11 +6,15 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
+use crate::linalg::null_space9;
 use crate::linalg::{
     Matrix9, Vector9, apply_similarity, det_pencil_cubic, hartley_normalization, matrix_from_rows9,
     sorted_eigen9, unit_frobenius, with_singular_values,
 };
 use crate::poly::solve_cubic;
+
+/// Relative pivot below which a minimal sample's design matrix is rank deficient (degenerate).
+const MINIMAL_PIVOT_TOL: f64 = 1e-10;
 use crate::ransac::Estimator;
 
 /// The row of the epipolar constraint `x2ᵀ F x1 = aᵀ f` for `f` the rows of `F`.
@@ -132,9 +136,20 @@ fn seven_point_from_normal(
     }
     let f1 = matrix_from_rows9(vectors.column(0).as_slice());
     let f2 = matrix_from_rows9(vectors.column(1).as_slice());
+    seven_point_from_basis(&f1, &f2, t1, t2, models);
+}
+
+/// The 7-point candidates `F = F2 + α (F1 - F2)` with `det F = 0`, denormalised.
+fn seven_point_from_basis(
+    f1: &Matrix3<f64>,
+    f2: &Matrix3<f64>,
+    t1: &Matrix3<f64>,
+    t2: &Matrix3<f64>,
+    models: &mut Vec<Matrix3<f64>>,
+) {
     // F = F2 + α (F1 - F2); det is a cubic in α.
     let d = f1 - f2;
-    let [c3, c2, c1, c0] = det_pencil_cubic(&f2, &d);
+    let [c3, c2, c1, c0] = det_pencil_cubic(f2, &d);
     let mut roots = [0.0; 3];
     let n = solve_cubic(c3, c2, c1, c0, &mut roots);
     for &alpha in &roots[..n] {
@@ -248,16 +263,39 @@ impl Estimator for FundamentalEstimator<'_> {
     }
 
     fn solve_minimal(&self, sample: &[usize], models: &mut Vec<Matrix3<f64>>) {
-        let pairs = sample.iter().map(|&i| (self.x1n[i], self.x2n[i], 1.0));
-        let ata = epipolar_normal_matrix(pairs);
         match self.method {
             FundamentalMethod::EightPoint => {
-                if let Some(f) = eight_point_from_normal(ata).and_then(|f| self.denormalize(&f)) {
+                let mut a = [[0.0; 9]; 8];
+                for (row, &i) in a.iter_mut().zip(sample) {
+                    *row = epipolar_row(&self.x1n[i], &self.x2n[i]).into();
+                }
+                let mut null = [[0.0; 9]; 1];
+                if !null_space9(&mut a, &mut null, MINIMAL_PIVOT_TOL) {
+                    return;
+                }
+                if let Some(f) = with_singular_values(&matrix_from_rows9(&null[0]), |s| {
+                    Vector3::new(s[0], s[1], 0.0)
+                })
+                .and_then(|f| self.denormalize(&f))
+                {
                     models.push(f);
                 }
             }
             FundamentalMethod::SevenPoint => {
-                seven_point_from_normal(ata, &self.t1, &self.t2, models)
+                let mut a = [[0.0; 9]; 7];
+                for (row, &i) in a.iter_mut().zip(sample) {
+                    *row = epipolar_row(&self.x1n[i], &self.x2n[i]).into();
+                }
+                let mut null = [[0.0; 9]; 2];
+                if null_space9(&mut a, &mut null, MINIMAL_PIVOT_TOL) {
+                    seven_point_from_basis(
+                        &matrix_from_rows9(&null[0]),
+                        &matrix_from_rows9(&null[1]),
+                        &self.t1,
+                        &self.t2,
+                        models,
+                    );
+                }
             }
         }
     }

@@ -175,3 +175,63 @@ pub fn collinear3(a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>, tol: f64
 pub fn gt(a: f64, b: f64) -> bool {
     a > b
 }
+
+/// The null space of a `R × 9` matrix (`R < 9`) of full row rank, by Gauss-Jordan elimination with full
+/// pivoting: writes the `9 - R` basis vectors (not orthonormal) into `out` and returns true, or false when a
+/// pivot falls below `tol` times the largest entry (the rank is below `R`: a degenerate sample). Cheaper
+/// than the eigen-decomposition of `AᵀA` for the minimal samples, and exact for exact data.
+pub fn null_space9<const R: usize>(a: &mut [[f64; 9]; R], out: &mut [[f64; 9]], tol: f64) -> bool {
+    debug_assert!(out.len() == 9 - R);
+    let mut perm = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
+    let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !gt(scale, 0.0) || !scale.is_finite() {
+        return false;
+    }
+    for k in 0..R {
+        let (mut best_r, mut best_c, mut best) = (k, k, 0.0);
+        for (r, row) in a.iter().enumerate().skip(k) {
+            for (c, &pc) in perm.iter().enumerate().skip(k) {
+                let v = row[pc].abs();
+                if v > best {
+                    best = v;
+                    best_r = r;
+                    best_c = c;
+                }
+            }
+        }
+        if !gt(best, tol * scale) {
+            return false;
+        }
+        a.swap(k, best_r);
+        perm.swap(k, best_c);
+        let pc = perm[k];
+        let inv = 1.0 / a[k][pc];
+        for v in a[k].iter_mut() {
+            *v *= inv;
+        }
+        let pivot_row = a[k];
+        for (r, row) in a.iter_mut().enumerate() {
+            if r != k {
+                let f = row[pc];
+                if f != 0.0 {
+                    for (v, p) in row.iter_mut().zip(&pivot_row) {
+                        *v -= f * p;
+                    }
+                }
+            }
+        }
+    }
+    for (n, v) in out.iter_mut().enumerate() {
+        let free = perm[R + n];
+        *v = [0.0; 9];
+        v[free] = 1.0;
+        for (k, row) in a.iter().enumerate() {
+            v[perm[k]] = -row[free];
+        }
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        for x in v.iter_mut() {
+            *x /= norm;
+        }
+    }
+    true
+}

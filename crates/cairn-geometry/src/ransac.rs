@@ -8,9 +8,12 @@
 //! 3. score every candidate with the [`Scoring`] over all data (a partial sum that already exceeds the best
 //!    score stops early: the score is a sum of non-negative costs);
 //! 4. on a new best model, the local optimisation re-fits it on its inliers ([`Estimator::fit_nonminimal`],
-//!    repeated while the score improves) and refines it non-linearly ([`Estimator::refine`]);
+//!    repeated while the score improves);
 //! 5. stop after `k = log(1 - p) / log(1 - w^s)` trials (confidence `p`, best inlier ratio `w`, sample size
-//!    `s`), clamped to `[min_trials, max_trials]`.
+//!    `s`), clamped to `[min_trials, max_trials]`;
+//! 6. refine the final model non-linearly on its inliers ([`Estimator::refine`]), kept when it scores better.
+//!    Once, at the end: the refinement is the expensive part of the local optimisation and only the final
+//!    model needs it (the re-fits already steer the search).
 //!
 //! Everything random comes from the sampler's generator, seeded by [`RansacOptions::seed`]: the same input
 //! and seed give the same report.
@@ -119,8 +122,9 @@ impl Scoring for InlierCount {
     }
 }
 
-/// The options of a RANSAC run. Defaults: 4 px, confidence 0.9999, 100..10 000 trials, local optimisation on
-/// with up to 10 re-fits, seed 0.
+/// The options of a RANSAC run. Defaults: 4 px, confidence 0.9999, 0..10 000 trials (as COLMAP: the adaptive
+/// bound alone decides, so clean data stop after a few trials), local optimisation on with up to 10 re-fits,
+/// seed 0.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RansacOptions {
     /// A datum is an inlier when its residual is at most this, in pixels (the estimator's residual unit).
@@ -146,7 +150,7 @@ impl Default for RansacOptions {
         Self {
             max_error_px: 4.0,
             confidence: 0.9999,
-            min_trials: 100,
+            min_trials: 0,
             max_trials: 10_000,
             min_inlier_ratio: 0.0,
             local_optimization: true,
@@ -367,6 +371,21 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             max_trials = needed.max(opts.min_trials).min(opts.max_trials);
         }
         report.num_trials = trial;
+        if opts.local_optimization
+            && let Some(model) = &best
+        {
+            self.collect_inliers(estimator, model, &mut inliers);
+            if inliers.len() > s
+                && let Some(refined) = estimator.refine(&inliers, model)
+            {
+                let refined_score = self.score(estimator, &refined, best_score);
+                if refined_score < best_score {
+                    best_score = refined_score;
+                    best = Some(refined);
+                    report.num_lo_improvements += 1;
+                }
+            }
+        }
         if let Some(model) = best {
             self.collect_inliers(estimator, &model, &mut inliers);
             let enough =
@@ -383,8 +402,8 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         report
     }
 
-    /// LO step: re-fit on the inliers while the score improves, then refine non-linearly. Returns the best of
-    /// the models seen, its score and whether the step improved on `model`.
+    /// LO step: re-fit on the inliers while the score improves. Returns the best of the models seen, its score
+    /// and whether the step improved on `model`.
     fn local_optimization<E: Estimator>(
         &self,
         estimator: &E,
@@ -412,17 +431,6 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
                 gained = true;
             } else {
                 break;
-            }
-        }
-        self.collect_inliers(estimator, &best, inliers);
-        if inliers.len() > s
-            && let Some(refined) = estimator.refine(inliers, &best)
-        {
-            let refined_score = self.score(estimator, &refined, best_score);
-            if refined_score < best_score {
-                best = refined;
-                best_score = refined_score;
-                gained = true;
             }
         }
         (best, best_score, gained)
