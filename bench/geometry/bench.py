@@ -152,7 +152,7 @@ def run_poselib(p, s, reps):
     cam = poselib.Camera("PINHOLE", [fx, fy, cx, cy], s["width"], s["height"])
     ransac = {
         "max_iterations": 10000,
-        "min_iterations": 100,
+        "min_iterations": 0,  # as Cairn (and OpenCV, which has no minimum)
         "success_prob": conf,
         "max_epipolar_error": thr,
         "max_reproj_error": thr,
@@ -215,7 +215,7 @@ def main():
             )
     names = {"F": "findFundamentalMat / F 8-pt", "E": "findEssentialMat / E 5-pt", "H": "findHomography / H 4-pt", "PNP": "solvePnPRansac / P3P"}
     print(f"threshold {settings['max_error_px']} px, confidence {settings['confidence']}, max 10000 trials, "
-          f"{len(problems)} problems, median of {a.reps} calls each; OpenCV {cv2.__version__} (1 thread), PoseLib {poselib.__version__}")
+          f"min 0 trials, {len(problems)} problems, median of {a.reps} calls each; OpenCV {cv2.__version__} (1 thread), PoseLib {poselib.__version__}")
     print(f"{'estimator':30} {'outl':>5} {'library':8} {'accuracy':>12} {'F1':>7} {'ms/call':>9} {'time/Cairn':>10}")
     for kind in ["F", "E", "H", "PNP"]:
         for outl in sorted({k[1] for k in results if k[0] == kind}):

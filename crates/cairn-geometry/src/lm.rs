@@ -77,7 +77,8 @@ pub(crate) fn levenberg_marquardt<const N: usize>(
                     std::mem::swap(&mut r, &mut r_step);
                     mu = (mu * 0.1).max(1e-12);
                     improved = true;
-                    if relative_gain < 1e-10 {
+                    // A relative gain of 1e-8 is far below the noise: the fit has converged.
+                    if relative_gain < 1e-8 {
                         return Some((p, cost));
                     }
                     break;

@@ -426,9 +426,16 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             };
             let refit_score = self.score(estimator, &refit, best_score);
             if refit_score < best_score {
+                let num_before = inliers.len();
                 best = refit;
                 best_score = refit_score;
                 gained = true;
+                // Another re-fit on the same inlier set would only polish the fit, which the final
+                // refinement does once; it pays only when the inlier set grew.
+                self.collect_inliers(estimator, &best, inliers);
+                if inliers.len() <= num_before {
+                    break;
+                }
             } else {
                 break;
             }

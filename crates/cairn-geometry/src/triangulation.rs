@@ -24,7 +24,10 @@ pub fn triangulate_dlt(poses: &[Matrix3x4<f64>], points: &[Vector2<f64>]) -> Opt
     smallest_eigvec4_point(ata)
 }
 
-/// [`triangulate_dlt`] for exactly two views, without slices (the cheirality test's inner loop).
+/// Two-view triangulation for the cheirality test's inner loop: the DLT rows of [`triangulate_dlt`] with the
+/// homogeneous coordinate fixed to 1 (the inhomogeneous DLT), solved by the 3×3 normal equations, which is
+/// an order of magnitude cheaper than the 4×4 eigen-decomposition. `None` when the rays are parallel (the
+/// normal matrix is singular) or the result is not finite.
 #[inline]
 pub fn triangulate_two_view(
     pose1: &Matrix3x4<f64>,
@@ -32,13 +35,18 @@ pub fn triangulate_two_view(
     x1: &Vector2<f64>,
     x2: &Vector2<f64>,
 ) -> Option<Vector3<f64>> {
-    let mut ata = Matrix4::zeros();
+    let mut ata = Matrix3::zeros();
+    let mut atb = Vector3::zeros();
     for (p, x) in [(pose1, x1), (pose2, x2)] {
-        let r1: Vector4<f64> = (p.row(2) * x.x - p.row(0)).transpose();
-        let r2: Vector4<f64> = (p.row(2) * x.y - p.row(1)).transpose();
-        ata += r1 * r1.transpose() + r2 * r2.transpose();
+        for (coord, row) in [(x.x, 0), (x.y, 1)] {
+            let r = p.row(2) * coord - p.row(row);
+            let a = Vector3::new(r[0], r[1], r[2]);
+            ata += a * a.transpose();
+            atb -= a * r[3];
+        }
     }
-    smallest_eigvec4_point(ata)
+    let x = ata.cholesky()?.solve(&atb);
+    x.iter().all(|c| c.is_finite()).then_some(x)
 }
 
 fn smallest_eigvec4_point(ata: Matrix4<f64>) -> Option<Vector3<f64>> {
