@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """OpenCV and PoseLib on the problems exported by Cairn's `bench_geometry`, judged with Cairn's results the
 same way: median rotation error (H: median transfer error of the noise-free inlier points), mean inlier F1,
-median time per call, and each library's time over Cairn's.
+median time per call, and Cairn's time over each library's (below 1: Cairn is faster).
 
 usage: bench.py PROBLEMS CAIRN_RESULTS [--reps N]
 """
@@ -216,7 +216,7 @@ def main():
     names = {"F": "findFundamentalMat / F 8-pt", "E": "findEssentialMat / E 5-pt", "H": "findHomography / H 4-pt", "PNP": "solvePnPRansac / P3P"}
     print(f"threshold {settings['max_error_px']} px, confidence {settings['confidence']}, max 10000 trials, "
           f"min 0 trials, {len(problems)} problems, median of {a.reps} calls each; OpenCV {cv2.__version__} (1 thread), PoseLib {poselib.__version__}")
-    print(f"{'estimator':30} {'outl':>5} {'library':8} {'accuracy':>12} {'F1':>7} {'ms/call':>9} {'time/Cairn':>10}")
+    print(f"{'estimator':30} {'outl':>5} {'library':8} {'accuracy':>12} {'F1':>7} {'ms/call':>9} {'Cairn/lib':>10}")
     for kind in ["F", "E", "H", "PNP"]:
         for outl in sorted({k[1] for k in results if k[0] == kind}):
             base = statistics.median(r[2] for r in results[(kind, outl, "Cairn")])
@@ -226,7 +226,7 @@ def main():
                 unit = "px" if kind == "H" else "deg"
                 ms = statistics.median(r[2] for r in rs)
                 print(f"{names[kind]:30} {outl * 100:4.0f}% {lib:8} {acc:9.4f} {unit:3}"
-                      f" {statistics.mean(r[1] for r in rs):7.4f} {ms:9.3f} {ms / base:9.2f}x")
+                      f" {statistics.mean(r[1] for r in rs):7.4f} {ms:9.3f} {base / ms:9.3f}")
 
 
 if __name__ == "__main__":

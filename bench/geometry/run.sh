@@ -11,7 +11,7 @@ mkdir -p "$out"
 if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
 fi
-"$venv/bin/pip" install -q "opencv-python-headless==5.1.0" "poselib==2.0.5" numpy
+"$venv/bin/pip" install -q "opencv-python-headless==5.1.0.95" "poselib==2.0.5" "numpy==2.4.6"
 cd "$root"
 cargo build --release -p cairn-geometry --example bench_geometry
 bin="${CARGO_TARGET_DIR:-$root/target}/release/examples/bench_geometry"
