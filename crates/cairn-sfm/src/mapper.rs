@@ -1,0 +1,1013 @@
+//! The incremental mapper: verification of every pair, tracks, the initial pair, registration of one image
+//! after another by PnP, triangulation, local and global bundle adjustment, filtering, retriangulation.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+use cairn_core::{Camera, CameraId, ImageId, Point3DId, Rigid3};
+use cairn_geometry::{
+    AbsolutePoseEstimator, PoseRefineOptions, Ransac, RansacOptions, TwoViewConfiguration,
+    TwoViewGeometry, refine_pose, triangulate_dlt, triangulate_nonlinear, triangulation_angle_rad,
+    two_view_geometry,
+};
+use cairn_optim::{BundleProblem, IntrinsicsGroups, Loss, SolverOptions, solve};
+use cairn_scene::{Image, Reconstruction, TrackElement};
+use nalgebra::{Matrix3x4, Vector2, Vector3};
+use rayon::prelude::*;
+use tracing::{debug, info, warn};
+
+use crate::input::{MatchGraph, Node, Tracks};
+use crate::summary::{BaReport, ImageFailure, InitialPairAttempt, PairReport, SfmSummary};
+use crate::{MapperOptions, SfmError};
+
+/// The geometric verification of one input pair.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VerifiedPair {
+    pub image_a: ImageId,
+    pub image_b: ImageId,
+    /// The putative matches, as given.
+    pub matches: Vec<(u32, u32)>,
+    /// One flag per match (all false when not verified).
+    pub inlier_mask: Vec<bool>,
+    /// `None` when the pair had too few matches to try.
+    pub geometry: Option<TwoViewGeometry>,
+    /// Whether the inliers entered the tracks.
+    pub used: bool,
+    pub note: Option<String>,
+}
+
+/// The first pair's triangulation, for the report's figure: the same tracks triangulated linearly (DLT)
+/// and non-linearly, with both poses, before any bundle adjustment.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InitialPairReport {
+    pub image_a: ImageId,
+    pub image_b: ImageId,
+    pub cam_from_world_a: Rigid3,
+    pub cam_from_world_b: Rigid3,
+    pub points_linear: Vec<Vector3<f64>>,
+    pub points_nonlinear: Vec<Vector3<f64>>,
+}
+
+/// What [`Mapper::run`] returns: the model it could build (possibly with nothing registered) and the report.
+#[derive(Clone, Debug)]
+pub struct MapperOutput {
+    pub reconstruction: Reconstruction,
+    pub summary: SfmSummary,
+    pub verified_pairs: Vec<VerifiedPair>,
+    pub initial_pair: Option<InitialPairReport>,
+    /// The reprojection error of every observation before and after the final bundle adjustment, px.
+    pub errors_before_final_ba_px: Vec<f64>,
+    pub errors_after_final_ba_px: Vec<f64>,
+}
+
+/// The incremental mapper, with validated options.
+#[derive(Clone, Debug)]
+pub struct Mapper {
+    options: MapperOptions,
+}
+
+impl Mapper {
+    pub fn new(options: MapperOptions) -> Result<Self, SfmError> {
+        options.validate()?;
+        Ok(Self { options })
+    }
+
+    pub fn options(&self) -> &MapperOptions {
+        &self.options
+    }
+
+    /// Reconstructs what it can from `input`. Errors only on invalid input (unknown images, keypoints out of
+    /// range) or an internal inconsistency; pairs and images that cannot be used are reported in the summary.
+    pub fn run(&self, input: &MatchGraph) -> Result<MapperOutput, SfmError> {
+        input.validate()?;
+        let opts = &self.options;
+        let names: HashMap<ImageId, String> = input
+            .images
+            .iter()
+            .map(|i| (i.id, i.name.clone()))
+            .collect();
+        let name = |id: ImageId| names.get(&id).cloned().unwrap_or_else(|| id.to_string());
+        let cameras: HashMap<CameraId, &Camera> = input.cameras.iter().map(|c| (c.id, c)).collect();
+        let image_camera: HashMap<ImageId, CameraId> =
+            input.images.iter().map(|i| (i.id, i.camera_id)).collect();
+        let keypoints: HashMap<ImageId, &[Vector2<f64>]> = input
+            .images
+            .iter()
+            .map(|i| (i.id, i.keypoints.as_slice()))
+            .collect();
+
+        // ---- geometric verification of every pair ----
+        info!(pairs = input.pairs.len(), "verifying image pairs");
+        // Pairs are independent and each RANSAC has its own seed: verifying them in parallel gives the
+        // same result as in sequence.
+        let verified: Vec<VerifiedPair> = input
+            .pairs
+            .par_iter()
+            .enumerate()
+            .map(|(k, pair)| -> Result<VerifiedPair, SfmError> {
+                let n = pair.matches.len();
+                let mut vp = VerifiedPair {
+                    image_a: pair.image_a,
+                    image_b: pair.image_b,
+                    matches: pair.matches.clone(),
+                    inlier_mask: vec![false; n],
+                    geometry: None,
+                    used: false,
+                    note: None,
+                };
+                // 8 matches is the least the 8-point F needs; below the inlier minimum nothing can pass.
+                let min_matches = opts.min_pair_inliers.max(8);
+                if n < min_matches {
+                    vp.note = Some(format!("too few matches ({n} < {min_matches})"));
+                    return Ok(vp);
+                }
+                let (Some(ka), Some(kb)) =
+                    (keypoints.get(&pair.image_a), keypoints.get(&pair.image_b))
+                else {
+                    return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
+                };
+                let x1: Vec<Vector2<f64>> = pair.matches.iter().map(|m| ka[m.0 as usize]).collect();
+                let x2: Vec<Vector2<f64>> = pair.matches.iter().map(|m| kb[m.1 as usize]).collect();
+                let cam_a = image_camera.get(&pair.image_a).and_then(|c| cameras.get(c));
+                let cam_b = image_camera.get(&pair.image_b).and_then(|c| cameras.get(c));
+                let (Some(cam_a), Some(cam_b)) = (cam_a, cam_b) else {
+                    return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
+                };
+                let mut two_view = opts.two_view.clone();
+                two_view.ransac.seed = opts.seed.wrapping_add(1000 * k as u64);
+                let geometry = two_view_geometry(&x1, &x2, Some((cam_a, cam_b)), &two_view)?;
+                vp.inlier_mask = geometry.inlier_mask.clone();
+                if geometry.configuration == TwoViewConfiguration::Degenerate
+                    || geometry.num_inliers < opts.min_pair_inliers
+                {
+                    vp.note = Some(format!(
+                        "too few inliers ({} < {})",
+                        geometry.num_inliers, opts.min_pair_inliers
+                    ));
+                } else {
+                    vp.used = true;
+                }
+                vp.geometry = Some(geometry);
+                Ok(vp)
+            })
+            .collect::<Result<_, _>>()?;
+        for vp in &verified {
+            match &vp.geometry {
+                Some(g) if vp.used => info!(
+                    a = %name(vp.image_a), b = %name(vp.image_b), matches = vp.matches.len(),
+                    inliers = g.num_inliers, configuration = ?g.configuration,
+                    tri_angle_deg = g.median_tri_angle_deg.unwrap_or(0.0), "pair verified"
+                ),
+                _ => warn!(
+                    a = %name(vp.image_a), b = %name(vp.image_b), matches = vp.matches.len(),
+                    note = vp.note.as_deref().unwrap_or(""), "pair not used"
+                ),
+            }
+        }
+
+        // ---- tracks ----
+        let mut order: Vec<usize> = (0..verified.len()).filter(|&i| verified[i].used).collect();
+        // The best-supported pairs first, so that they win conflicts.
+        order.sort_by_key(|&i| {
+            std::cmp::Reverse(verified[i].inlier_mask.iter().filter(|b| **b).count())
+        });
+        let inlier_matches: Vec<Vec<(u32, u32)>> = verified
+            .iter()
+            .map(|vp| {
+                vp.matches
+                    .iter()
+                    .zip(&vp.inlier_mask)
+                    .filter_map(|(m, &ok)| ok.then_some(*m))
+                    .collect()
+            })
+            .collect();
+        let tracks = Tracks::build(order.iter().map(|&i| {
+            (
+                verified[i].image_a,
+                verified[i].image_b,
+                inlier_matches[i].as_slice(),
+            )
+        }));
+        info!(
+            tracks = tracks.len(),
+            conflicts = tracks.num_conflicts,
+            "tracks built"
+        );
+
+        let mut rec = Reconstruction::new();
+        for camera in &input.cameras {
+            rec.add_camera(camera.clone())?;
+        }
+        for image in &input.images {
+            rec.add_image(Image::new(
+                image.id,
+                image.name.clone(),
+                image.camera_id,
+                Rigid3::identity(),
+                image.keypoints.iter().copied(),
+            ))?;
+            rec.deregister_image(image.id)?;
+        }
+        let colors: HashMap<ImageId, &[[u8; 3]]> = input
+            .images
+            .iter()
+            .map(|i| (i.id, i.colors.as_slice()))
+            .collect();
+        let mut state = State {
+            opts,
+            rec,
+            tracks,
+            colors,
+            gauge: None,
+            num_local_ba: 0,
+            num_global_ba: 0,
+        };
+        let empty = state.rec.clone();
+
+        let mut summary = SfmSummary {
+            num_images: input.images.len(),
+            num_tracks: state.tracks.len(),
+            num_track_conflicts: state.tracks.num_conflicts,
+            ..Default::default()
+        };
+        for vp in &verified {
+            let g = vp.geometry.as_ref();
+            summary.pairs.push(PairReport {
+                image_a: name(vp.image_a),
+                image_b: name(vp.image_b),
+                num_matches: vp.matches.len(),
+                num_inliers: g.map_or(0, |g| g.num_inliers),
+                configuration: g.map_or("NotVerified".into(), |g| format!("{:?}", g.configuration)),
+                num_inliers_e: g.map_or(0, |g| g.num_inliers_e),
+                num_inliers_f: g.map_or(0, |g| g.num_inliers_f),
+                num_inliers_h: g.map_or(0, |g| g.num_inliers_h),
+                median_tri_angle_deg: g.and_then(|g| g.median_tri_angle_deg),
+                used: vp.used,
+                note: vp.note.clone(),
+            });
+        }
+
+        // ---- initial pair: many inliers, not planar, enough triangulation angle; several tried ----
+        let mut candidates: Vec<(usize, &TwoViewGeometry)> = verified
+            .iter()
+            .enumerate()
+            .filter(|(_, vp)| vp.used)
+            .filter_map(|(i, vp)| vp.geometry.as_ref().map(|g| (i, g)))
+            .filter(|(_, g)| {
+                matches!(
+                    g.configuration,
+                    TwoViewConfiguration::Calibrated | TwoViewConfiguration::Uncalibrated
+                ) && g.cam2_from_cam1.is_some()
+                    && g.num_inliers >= opts.init_min_inliers
+                    && g.median_tri_angle_deg.unwrap_or(0.0) >= opts.init_min_tri_angle_deg
+                    && (g.num_inliers_h as f64)
+                        <= opts.init_max_h_inlier_ratio
+                            * g.num_inliers_e.max(g.num_inliers_f) as f64
+            })
+            .collect();
+        candidates.sort_by(|a, b| b.1.num_inliers.cmp(&a.1.num_inliers).then(a.0.cmp(&b.0)));
+        let mut initial_report = None;
+        for &(i, g) in candidates.iter().take(opts.init_num_candidates) {
+            let vp = &verified[i];
+            let Some(cam2_from_cam1) = g.cam2_from_cam1 else {
+                continue;
+            };
+            state.rec = empty.clone();
+            let (report, num_points) = state.init_pair(vp.image_a, vp.image_b, cam2_from_cam1)?;
+            let accepted = num_points >= opts.init_min_points;
+            info!(a = %name(vp.image_a), b = %name(vp.image_b), points = num_points, accepted, "initial pair tried");
+            summary.initial_pair_attempts.push(InitialPairAttempt {
+                image_a: name(vp.image_a),
+                image_b: name(vp.image_b),
+                num_inliers: g.num_inliers,
+                median_tri_angle_deg: g.median_tri_angle_deg,
+                accepted,
+                num_points,
+                reason: (!accepted).then(|| {
+                    format!(
+                        "only {num_points} points after bundle adjustment (< {})",
+                        opts.init_min_points
+                    )
+                }),
+            });
+            if accepted {
+                summary.initial_pair = Some([name(vp.image_a), name(vp.image_b)]);
+                summary.registered_images = vec![name(vp.image_a), name(vp.image_b)];
+                initial_report = Some(report);
+                break;
+            }
+        }
+        let mut failures: BTreeMap<ImageId, String> = BTreeMap::new();
+        if initial_report.is_none() {
+            state.rec = empty.clone();
+            warn!("no initial pair: nothing registered");
+            let reason = if candidates.is_empty() {
+                "no pair qualifies as initial pair (inliers, homography ratio, triangulation angle)"
+            } else {
+                "no initial pair kept enough points"
+            };
+            for image in &input.images {
+                failures.insert(image.id, reason.to_string());
+            }
+        } else {
+            // ---- registration of one image after another ----
+            let mut attempts: HashMap<ImageId, (usize, usize)> = HashMap::new();
+            let mut last_global = state.rec.num_reg_images();
+            loop {
+                let counts = state.count_2d3d();
+                let next = counts
+                    .iter()
+                    .filter(|(id, n)| {
+                        *n >= opts.min_num_2d3d
+                            && attempts.get(id).is_none_or(|&(k, last)| {
+                                k < opts.max_registration_attempts && *n > last
+                            })
+                    })
+                    .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
+                    .copied();
+                let Some((image, n)) = next else {
+                    for (id, n) in counts {
+                        failures.entry(id).or_insert_with(|| {
+                            format!(
+                                "sees only {n} triangulated points (at least {} needed)",
+                                opts.min_num_2d3d
+                            )
+                        });
+                    }
+                    break;
+                };
+                match state.register(image)? {
+                    Ok(num_inliers) => {
+                        failures.remove(&image);
+                        let new_points = state.triangulate_image(image)?;
+                        state.local_ba(image)?;
+                        summary.registered_images.push(name(image));
+                        info!(
+                            image = %name(image), correspondences = n, inliers = num_inliers,
+                            new_points, points = state.rec.num_points3d(),
+                            registered = state.rec.num_reg_images(), "image registered"
+                        );
+                        let reg = state.rec.num_reg_images();
+                        if reg as f64 >= last_global as f64 * opts.global_ba_growth_ratio {
+                            state.global_round()?;
+                            last_global = reg;
+                        }
+                    }
+                    Err(reason) => {
+                        warn!(image = %name(image), %reason, "registration failed");
+                        let e = attempts.entry(image).or_insert((0, 0));
+                        e.0 += 1;
+                        e.1 = n;
+                        failures.insert(image, reason);
+                    }
+                }
+            }
+        }
+
+        // ---- final global bundle adjustment, filtering and retriangulation ----
+        let errors_before = state.observation_errors();
+        summary.mean_reprojection_error_before_final_ba_px = mean(&errors_before);
+        if state.rec.num_reg_images() >= 2 {
+            for round in 0..opts.final_ba_rounds {
+                let (created, continued) = state.retriangulate()?;
+                let ba = state.global_ba()?;
+                let removed = state.filter(None)?;
+                info!(
+                    round,
+                    created,
+                    continued,
+                    removed,
+                    points = state.rec.num_points3d(),
+                    "global bundle adjustment"
+                );
+                summary.final_ba = ba;
+            }
+        }
+        let errors_after = state.observation_errors();
+        summary.mean_reprojection_error_after_final_ba_px = mean(&errors_after);
+        state.rec.update_reprojection_errors();
+
+        let stats = cairn_scene::ModelStats::of(&state.rec);
+        summary.num_registered_images = state.rec.num_reg_images();
+        summary.num_points = stats.points;
+        summary.num_observations = stats.observations;
+        summary.mean_track_length = stats.mean_track_length;
+        summary.num_local_ba = state.num_local_ba;
+        summary.num_global_ba = state.num_global_ba;
+        summary.unregistered_images = input
+            .images
+            .iter()
+            .filter(|i| state.rec.image(i.id).is_some_and(|im| !im.is_registered()))
+            .map(|i| ImageFailure {
+                image: i.name.clone(),
+                reason: failures
+                    .get(&i.id)
+                    .cloned()
+                    .unwrap_or_else(|| "not registered".into()),
+            })
+            .collect();
+        info!(
+            registered = summary.num_registered_images,
+            images = summary.num_images,
+            points = summary.num_points,
+            observations = summary.num_observations,
+            error_before_px = summary
+                .mean_reprojection_error_before_final_ba_px
+                .unwrap_or(f64::NAN),
+            error_after_px = summary
+                .mean_reprojection_error_after_final_ba_px
+                .unwrap_or(f64::NAN),
+            "mapping done"
+        );
+        Ok(MapperOutput {
+            reconstruction: state.rec,
+            summary,
+            verified_pairs: verified,
+            initial_pair: initial_report,
+            errors_before_final_ba_px: errors_before,
+            errors_after_final_ba_px: errors_after,
+        })
+    }
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// The mapper's working state.
+struct State<'a> {
+    opts: &'a MapperOptions,
+    rec: Reconstruction,
+    tracks: Tracks,
+    colors: HashMap<ImageId, &'a [[u8; 3]]>,
+    /// The initial pair: the first image's pose and one translation coordinate of the second fix the
+    /// similarity that images alone cannot determine.
+    gauge: Option<(ImageId, ImageId)>,
+    num_local_ba: usize,
+    num_global_ba: usize,
+}
+
+/// One view of a point: pose matrix, normalised coordinates, camera centre.
+struct View {
+    node: Node,
+    pose: Matrix3x4<f64>,
+    xn: Vector2<f64>,
+    center: Vector3<f64>,
+}
+
+impl State<'_> {
+    fn camera(&self, image: ImageId) -> Option<&Camera> {
+        let im = self.rec.image(image)?;
+        self.rec.camera(im.camera_id())
+    }
+
+    fn is_registered(&self, image: ImageId) -> bool {
+        self.rec.image(image).is_some_and(|i| i.is_registered())
+    }
+
+    fn point_of_node(&self, node: Node) -> Option<Point3DId> {
+        self.rec.image(node.0)?.point2d(node.1)?.point3d_id
+    }
+
+    fn point_of_track(&self, t: usize) -> Option<Point3DId> {
+        self.tracks.tracks[t]
+            .iter()
+            .find_map(|&n| self.point_of_node(n))
+    }
+
+    /// The reprojection error (px) of `xyz` in keypoint `node`, `None` when behind the camera or unprojectable.
+    fn error_px(&self, node: Node, xyz: &Vector3<f64>) -> Option<f64> {
+        let image = self.rec.image(node.0)?;
+        let camera = self.rec.camera(image.camera_id())?;
+        let in_cam = image.cam_from_world.apply(xyz);
+        if in_cam.z <= f64::EPSILON {
+            return None;
+        }
+        let px = camera.img_from_cam(&in_cam)?;
+        Some((px - image.point2d(node.1)?.xy).norm())
+    }
+
+    fn view(&self, node: Node) -> Option<View> {
+        let image = self.rec.image(node.0)?;
+        let camera = self.rec.camera(image.camera_id())?;
+        let xn = camera.cam_from_img(&image.point2d(node.1)?.xy)?;
+        Some(View {
+            node,
+            pose: image.cam_from_world.matrix(),
+            xn,
+            center: image.cam_from_world.center(),
+        })
+    }
+
+    fn color(&self, node: Node) -> [u8; 3] {
+        self.colors
+            .get(&node.0)
+            .and_then(|c| c.get(node.1 as usize))
+            .copied()
+            .unwrap_or([128, 128, 128])
+    }
+
+    /// Triangulates from `views`: DLT, then the non-linear refinement (kept only when it succeeds). Returns
+    /// `(linear, refined)`.
+    fn triangulate(views: &[View]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let poses: Vec<Matrix3x4<f64>> = views.iter().map(|v| v.pose).collect();
+        let xs: Vec<Vector2<f64>> = views.iter().map(|v| v.xn).collect();
+        let linear = triangulate_dlt(&poses, &xs)?;
+        let refined = triangulate_nonlinear(&poses, &xs, &linear, 10).unwrap_or(linear);
+        Some((linear, refined))
+    }
+
+    fn max_angle_deg(centers: &[Vector3<f64>], xyz: &Vector3<f64>) -> f64 {
+        let mut best: f64 = 0.0;
+        for (i, a) in centers.iter().enumerate() {
+            for b in &centers[i + 1..] {
+                best = best.max(triangulation_angle_rad(a, b, xyz));
+            }
+        }
+        best.to_degrees()
+    }
+
+    /// Triangulates `views` and keeps the ones within the error threshold and in front; re-triangulates
+    /// once without the rejected ones. `None` when fewer than two views survive or the angle is too small.
+    fn triangulate_checked(&self, mut views: Vec<View>) -> Option<(Vector3<f64>, Vec<View>)> {
+        let max_err = self.opts.tri_max_reproj_error_px;
+        for _ in 0..2 {
+            if views.len() < 2 {
+                return None;
+            }
+            let (_, xyz) = Self::triangulate(&views)?;
+            let before = views.len();
+            views.retain(|v| self.error_px(v.node, &xyz).is_some_and(|e| e <= max_err));
+            if views.len() == before {
+                let centers: Vec<Vector3<f64>> = views.iter().map(|v| v.center).collect();
+                return (Self::max_angle_deg(&centers, &xyz) >= self.opts.tri_min_angle_deg)
+                    .then_some((xyz, views));
+            }
+        }
+        None
+    }
+
+    /// Adds the point of track `t` from its registered keypoints; whether it did.
+    fn add_track_point(&mut self, t: usize) -> Result<bool, SfmError> {
+        let views: Vec<View> = self.tracks.tracks[t]
+            .iter()
+            .filter(|n| self.is_registered(n.0) && self.point_of_node(**n).is_none())
+            .filter_map(|&n| self.view(n))
+            .collect();
+        let Some((xyz, views)) = self.triangulate_checked(views) else {
+            return Ok(false);
+        };
+        let color = self.color(views[0].node);
+        let track: Vec<TrackElement> = views
+            .iter()
+            .map(|v| TrackElement::new(v.node.0, v.node.1))
+            .collect();
+        self.rec.add_point3d(xyz, color, track)?;
+        Ok(true)
+    }
+
+    /// Adds the free registered keypoints of track `t` that its point reprojects into within the threshold.
+    fn continue_track(&mut self, t: usize, point: Point3DId) -> Result<usize, SfmError> {
+        let Some(xyz) = self.rec.point3d(point).map(|p| p.xyz) else {
+            return Ok(0);
+        };
+        let nodes: Vec<Node> = self.tracks.tracks[t]
+            .iter()
+            .copied()
+            .filter(|&n| self.is_registered(n.0) && self.point_of_node(n).is_none())
+            .filter(|&n| {
+                self.error_px(n, &xyz)
+                    .is_some_and(|e| e <= self.opts.tri_max_reproj_error_px)
+            })
+            .collect();
+        for &n in &nodes {
+            self.rec
+                .add_observation(point, TrackElement::new(n.0, n.1))?;
+        }
+        Ok(nodes.len())
+    }
+
+    /// Sets up the initial pair `a` (at the origin) and `b` (unit baseline), triangulates the tracks they
+    /// share, adjusts and filters. Returns the figure's data and the number of points kept.
+    fn init_pair(
+        &mut self,
+        a: ImageId,
+        b: ImageId,
+        cam2_from_cam1: Rigid3,
+    ) -> Result<(InitialPairReport, usize), SfmError> {
+        self.rec.set_pose(a, Rigid3::identity());
+        self.rec.set_pose(b, cam2_from_cam1);
+        self.rec.register_image(a)?;
+        self.rec.register_image(b)?;
+        self.gauge = Some((a, b));
+        let mut report = InitialPairReport {
+            image_a: a,
+            image_b: b,
+            cam_from_world_a: Rigid3::identity(),
+            cam_from_world_b: cam2_from_cam1,
+            points_linear: Vec::new(),
+            points_nonlinear: Vec::new(),
+        };
+        for t in 0..self.tracks.len() {
+            let track = &self.tracks.tracks[t];
+            let (Some(&na), Some(&nb)) = (
+                track.iter().find(|n| n.0 == a),
+                track.iter().find(|n| n.0 == b),
+            ) else {
+                continue;
+            };
+            let (Some(va), Some(vb)) = (self.view(na), self.view(nb)) else {
+                continue;
+            };
+            let views = [va, vb];
+            let Some((linear, refined)) = Self::triangulate(&views) else {
+                continue;
+            };
+            let ok = views.iter().all(|v| {
+                self.error_px(v.node, &refined)
+                    .is_some_and(|e| e <= self.opts.tri_max_reproj_error_px)
+            }) && Self::max_angle_deg(&[views[0].center, views[1].center], &refined)
+                >= self.opts.tri_min_angle_deg;
+            if !ok {
+                continue;
+            }
+            report.points_linear.push(linear);
+            report.points_nonlinear.push(refined);
+            let color = self.color(na);
+            self.rec.add_point3d(
+                refined,
+                color,
+                vec![TrackElement::new(na.0, na.1), TrackElement::new(nb.0, nb.1)],
+            )?;
+        }
+        debug!(
+            points = self.rec.num_points3d(),
+            "initial pair triangulated"
+        );
+        self.global_ba()?;
+        self.filter(None)?;
+        Ok((report, self.rec.num_points3d()))
+    }
+
+    /// For every unregistered image, how many of its keypoints belong to a track with a point.
+    fn count_2d3d(&self) -> Vec<(ImageId, usize)> {
+        self.rec
+            .images()
+            .filter(|i| !i.is_registered())
+            .map(|i| {
+                let n = (0..i.points2d().len() as u32)
+                    .filter(|&k| {
+                        self.tracks
+                            .track_of
+                            .get(&(i.id(), k))
+                            .is_some_and(|&t| self.point_of_track(t).is_some())
+                    })
+                    .count();
+                (i.id(), n)
+            })
+            .collect()
+    }
+
+    /// Registers `image` by PnP RANSAC and refinement on its 2-D-3-D correspondences, and adds the inlier
+    /// observations. `Ok(Err(reason))` when it cannot be registered.
+    fn register(&mut self, image: ImageId) -> Result<Result<usize, String>, SfmError> {
+        let Some(camera) = self.camera(image).cloned() else {
+            return Ok(Err("no camera".into()));
+        };
+        let Some(num_kp) = self.rec.image(image).map(|i| i.points2d().len()) else {
+            return Ok(Err("unknown image".into()));
+        };
+        let mut xn = Vec::new();
+        let mut xyz = Vec::new();
+        let mut corr: Vec<(u32, Point3DId)> = Vec::new();
+        for k in 0..num_kp as u32 {
+            let Some(&t) = self.tracks.track_of.get(&(image, k)) else {
+                continue;
+            };
+            let Some(p) = self.point_of_track(t) else {
+                continue;
+            };
+            let (Some(v), Some(point)) = (self.view((image, k)), self.rec.point3d(p)) else {
+                continue;
+            };
+            xn.push(v.xn);
+            xyz.push(point.xyz);
+            corr.push((k, p));
+        }
+        if corr.len() < self.opts.min_num_2d3d {
+            return Ok(Err(format!(
+                "only {} 2-D-3-D correspondences (at least {} needed)",
+                corr.len(),
+                self.opts.min_num_2d3d
+            )));
+        }
+        let focal_px = camera.mean_focal_px();
+        let mut ransac = Ransac::msac(RansacOptions {
+            max_error_px: self.opts.abs_pose_max_error_px,
+            seed: self.opts.seed.wrapping_add(7919 * image.0 as u64 + 1),
+            ..RansacOptions::default()
+        })?;
+        let estimator = AbsolutePoseEstimator::new(&xn, &xyz, focal_px);
+        let report = ransac.estimate(&estimator);
+        let Some(pose) = report.model else {
+            return Ok(Err(format!(
+                "PnP RANSAC found no pose from {} correspondences",
+                corr.len()
+            )));
+        };
+        let inliers = report.inlier_indices();
+        let refined = refine_pose(
+            &xn,
+            &xyz,
+            Some(&inliers),
+            &pose,
+            focal_px,
+            &PoseRefineOptions::default(),
+        )
+        .map_or(pose, |r| r.cam_from_world);
+        let max_sq = self.opts.abs_pose_max_error_px.powi(2);
+        let inliers: Vec<usize> = (0..xn.len())
+            .filter(|&i| {
+                cairn_geometry::reprojection_error_sq(&refined, &xyz[i], &xn[i], focal_px) <= max_sq
+            })
+            .collect();
+        let ratio = inliers.len() as f64 / corr.len() as f64;
+        if inliers.len() < self.opts.abs_pose_min_inliers
+            || ratio < self.opts.abs_pose_min_inlier_ratio
+        {
+            return Ok(Err(format!(
+                "PnP: {} inliers of {} correspondences (at least {} and {:.0} % needed)",
+                inliers.len(),
+                corr.len(),
+                self.opts.abs_pose_min_inliers,
+                100.0 * self.opts.abs_pose_min_inlier_ratio
+            )));
+        }
+        self.rec.set_pose(image, refined);
+        self.rec.register_image(image)?;
+        for &i in &inliers {
+            let (k, p) = corr[i];
+            self.rec.add_observation(p, TrackElement::new(image, k))?;
+        }
+        Ok(Ok(inliers.len()))
+    }
+
+    /// Triangulates the tracks of `image`'s keypoints that have no point yet.
+    fn triangulate_image(&mut self, image: ImageId) -> Result<usize, SfmError> {
+        let Some(num_kp) = self.rec.image(image).map(|i| i.points2d().len()) else {
+            return Ok(0);
+        };
+        let mut created = 0;
+        for k in 0..num_kp as u32 {
+            let Some(&t) = self.tracks.track_of.get(&(image, k)) else {
+                continue;
+            };
+            if self.point_of_track(t).is_none() && self.add_track_point(t)? {
+                created += 1;
+            }
+        }
+        Ok(created)
+    }
+
+    /// Retriangulation over all tracks: new points where a track has none, and tracks continued into
+    /// registered images whose keypoint the point reprojects into. Returns `(created, continued)`.
+    fn retriangulate(&mut self) -> Result<(usize, usize), SfmError> {
+        let (mut created, mut continued) = (0, 0);
+        for t in 0..self.tracks.len() {
+            match self.point_of_track(t) {
+                Some(p) => continued += self.continue_track(t, p)?,
+                None => created += usize::from(self.add_track_point(t)?),
+            }
+        }
+        Ok((created, continued))
+    }
+
+    /// Bundle adjustment of `points` with the poses of `free` images refined and every other pose that
+    /// sees them held constant; intrinsics constant (the course gives K).
+    fn bundle_adjust(
+        &mut self,
+        free: &BTreeSet<ImageId>,
+        points: &[Point3DId],
+        max_iterations: usize,
+        fix_scale: bool,
+    ) -> Result<Option<BaReport>, SfmError> {
+        let mut problem = BundleProblem::new();
+        let mut poses = BTreeMap::new();
+        let mut intrinsics = BTreeMap::new();
+        let mut point_ids = Vec::with_capacity(points.len());
+        for &pid in points {
+            let Some(point) = self.rec.point3d(pid) else {
+                continue;
+            };
+            let ppid = problem.add_point(point.xyz)?;
+            point_ids.push((pid, ppid));
+            for el in point.track() {
+                let Some(image) = self.rec.image(el.image_id) else {
+                    continue;
+                };
+                let (Some(camera), Some(p2d)) = (
+                    self.rec.camera(image.camera_id()),
+                    image.point2d(el.point2d_idx),
+                ) else {
+                    continue;
+                };
+                if !image.is_registered() {
+                    continue;
+                }
+                let pose = match poses.get(&el.image_id) {
+                    Some(&p) => p,
+                    None => {
+                        let p = problem.add_pose(image.cam_from_world)?;
+                        if !free.contains(&el.image_id) {
+                            problem.set_pose_constant(p, true)?;
+                        }
+                        poses.insert(el.image_id, p);
+                        p
+                    }
+                };
+                let intr = match intrinsics.get(&camera.id) {
+                    Some(&i) => i,
+                    None => {
+                        let i = problem.add_intrinsics(camera.model, &camera.params)?;
+                        problem.set_intrinsics_free(i, IntrinsicsGroups::NONE)?;
+                        intrinsics.insert(camera.id, i);
+                        i
+                    }
+                };
+                problem.add_observation(pose, intr, ppid, p2d.xy)?;
+            }
+        }
+        if problem.num_observations() == 0 {
+            return Ok(None);
+        }
+        if let Some((a, b)) = self.gauge {
+            if let Some(&pa) = poses.get(&a) {
+                problem.set_pose_constant(pa, true)?;
+            }
+            if fix_scale
+                && free.contains(&b)
+                && let (Some(&pb), Some(image)) = (poses.get(&b), self.rec.image(b))
+            {
+                let t = image.cam_from_world.translation;
+                let axis = (0..3)
+                    .max_by(|&i, &j| t[i].abs().total_cmp(&t[j].abs()))
+                    .unwrap_or(0);
+                problem.set_translation_coordinate_constant(pb, axis, true)?;
+            }
+        }
+        let loss = if self.opts.ba_loss_scale_px > 0.0 {
+            Loss::Cauchy {
+                scale_px: self.opts.ba_loss_scale_px,
+            }
+        } else {
+            Loss::Trivial
+        };
+        let options = SolverOptions {
+            max_iterations,
+            loss,
+            ..SolverOptions::default()
+        };
+        let summary = solve(&mut problem, &options, |_| {})?;
+        if summary.usable {
+            for (&image, &p) in &poses {
+                if free.contains(&image)
+                    && let Some(pose) = problem.pose(p)
+                {
+                    self.rec.set_pose(image, pose);
+                }
+            }
+            for &(pid, ppid) in &point_ids {
+                if let (Some(xyz), Some((dst, _, _))) =
+                    (problem.point(ppid), self.rec.point3d_attrs_mut(pid))
+                {
+                    *dst = xyz;
+                }
+            }
+        } else {
+            warn!(termination = %summary.termination, "bundle adjustment not usable; kept the previous model");
+        }
+        Ok(Some(BaReport {
+            num_iterations: summary.num_iterations(),
+            initial_cost: summary.initial_cost,
+            final_cost: summary.final_cost,
+            termination: summary.termination.to_string(),
+            usable: summary.usable,
+        }))
+    }
+
+    fn all_points(&self) -> Vec<Point3DId> {
+        self.rec.points3d().map(|(id, _)| id).collect()
+    }
+
+    fn global_ba(&mut self) -> Result<Option<BaReport>, SfmError> {
+        let free: BTreeSet<ImageId> = self.rec.registered_images().map(|i| i.id()).collect();
+        let points = self.all_points();
+        self.num_global_ba += 1;
+        self.bundle_adjust(&free, &points, self.opts.global_ba_max_iterations, true)
+    }
+
+    /// Global adjustment during the incremental phase: adjust, filter, retriangulate.
+    fn global_round(&mut self) -> Result<(), SfmError> {
+        self.global_ba()?;
+        self.filter(None)?;
+        self.retriangulate()?;
+        Ok(())
+    }
+
+    /// Local bundle adjustment around `image`: it and its best-connected registered neighbours are refined
+    /// with the points they see; cameras outside that set hold the gauge.
+    fn local_ba(&mut self, image: ImageId) -> Result<(), SfmError> {
+        let mut shared: BTreeMap<ImageId, usize> = BTreeMap::new();
+        let Some(im) = self.rec.image(image) else {
+            return Ok(());
+        };
+        for p2d in im.points2d() {
+            let Some(point) = p2d.point3d_id.and_then(|p| self.rec.point3d(p)) else {
+                continue;
+            };
+            for el in point.track() {
+                if el.image_id != image {
+                    *shared.entry(el.image_id).or_default() += 1;
+                }
+            }
+        }
+        let mut neighbours: Vec<(ImageId, usize)> = shared.into_iter().collect();
+        neighbours.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut free: BTreeSet<ImageId> = neighbours
+            .iter()
+            .take(self.opts.local_ba_num_images)
+            .map(|n| n.0)
+            .collect();
+        free.insert(image);
+        let mut points = BTreeSet::new();
+        for &id in &free {
+            if let Some(im) = self.rec.image(id) {
+                points.extend(im.points2d().iter().filter_map(|p| p.point3d_id));
+            }
+        }
+        let points: Vec<Point3DId> = points.into_iter().collect();
+        let all_free = free.len() == self.rec.num_reg_images();
+        self.num_local_ba += 1;
+        self.bundle_adjust(&free, &points, self.opts.local_ba_max_iterations, all_free)?;
+        self.filter(Some(&points))?;
+        Ok(())
+    }
+
+    /// Removes observations above the error threshold (or behind their camera) and points whose rays are
+    /// too close to parallel. Returns the number of observations removed.
+    fn filter(&mut self, points: Option<&[Point3DId]>) -> Result<usize, SfmError> {
+        let points = match points {
+            Some(p) => p.to_vec(),
+            None => self.all_points(),
+        };
+        let mut removed = 0;
+        for pid in points {
+            let Some(point) = self.rec.point3d(pid) else {
+                continue;
+            };
+            let xyz = point.xyz;
+            let bad: Vec<TrackElement> = point
+                .track()
+                .iter()
+                .copied()
+                .filter(|el| {
+                    self.error_px((el.image_id, el.point2d_idx), &xyz)
+                        .is_none_or(|e| e > self.opts.filter_max_reproj_error_px)
+                })
+                .collect();
+            for el in bad {
+                if self.rec.point3d(pid).is_none() {
+                    break;
+                }
+                removed += 1;
+                self.rec.remove_observation(el.image_id, el.point2d_idx)?;
+            }
+            let Some(point) = self.rec.point3d(pid) else {
+                continue;
+            };
+            let centers: Vec<Vector3<f64>> = point
+                .track()
+                .iter()
+                .filter_map(|el| self.rec.image(el.image_id))
+                .map(|i| i.cam_from_world.center())
+                .collect();
+            if Self::max_angle_deg(&centers, &point.xyz) < self.opts.filter_min_tri_angle_deg {
+                removed += point.track().len();
+                self.rec.delete_point3d(pid)?;
+            }
+        }
+        Ok(removed)
+    }
+
+    /// The reprojection error of every observation, px.
+    fn observation_errors(&self) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.rec.num_observations());
+        for (_, point) in self.rec.points3d() {
+            for el in point.track() {
+                if let Some(e) = self.error_px((el.image_id, el.point2d_idx), &point.xyz) {
+                    out.push(e);
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,179 @@
+//! The mapper's options: plain fields with documented defaults and a [`MapperOptions::validate`].
+
+use cairn_geometry::TwoViewOptions;
+
+use crate::SfmError;
+
+/// Options of [`crate::Mapper`]. Thresholds in pixels, angles in degrees. Defaults follow COLMAP's
+/// incremental mapper where the course data do not ask for something else.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MapperOptions {
+    /// Geometric verification of every pair (E, F and H by RANSAC; 4 px by default).
+    pub two_view: TwoViewOptions,
+    /// A verified pair with fewer inliers than this adds nothing to the tracks. Default 15.
+    pub min_pair_inliers: usize,
+    /// The initial pair needs at least this many inliers. Default 50.
+    pub init_min_inliers: usize,
+    /// … and a median triangulation angle of at least this, in degrees. Default 2.
+    pub init_min_tri_angle_deg: f64,
+    /// … and a homography that explains at most this fraction of its E/F inliers (not a plane or a pure
+    /// rotation). Default 0.8.
+    pub init_max_h_inlier_ratio: f64,
+    /// How many candidate initial pairs are tried before giving up. Default 5.
+    pub init_num_candidates: usize,
+    /// The initial pair is accepted when at least this many points survive its bundle adjustment. Default 30.
+    pub init_min_points: usize,
+    /// An image is registered only when it sees at least this many triangulated tracks. Default 12.
+    pub min_num_2d3d: usize,
+    /// PnP RANSAC inlier threshold, in pixels. Default 4.
+    pub abs_pose_max_error_px: f64,
+    /// A registration needs this many PnP inliers… Default 12.
+    pub abs_pose_min_inliers: usize,
+    /// … and this fraction of its 2-D-3-D correspondences. Default 0.25.
+    pub abs_pose_min_inlier_ratio: f64,
+    /// How often an image may fail to register (it is retried once more tracks are triangulated). Default 2.
+    pub max_registration_attempts: usize,
+    /// A new point needs two rays at least this far apart, in degrees. Default 1.5.
+    pub tri_min_angle_deg: f64,
+    /// … and every observation within this reprojection error, in pixels. Default 4.
+    pub tri_max_reproj_error_px: f64,
+    /// After bundle adjustment an observation above this error is removed, in pixels. Default 4.
+    pub filter_max_reproj_error_px: f64,
+    /// After bundle adjustment a point whose widest ray angle is below this is removed, in degrees. Default 1.5.
+    pub filter_min_tri_angle_deg: f64,
+    /// Local bundle adjustment refines the new image and this many of its best-connected neighbours. Default 6.
+    pub local_ba_num_images: usize,
+    pub local_ba_max_iterations: usize,
+    pub global_ba_max_iterations: usize,
+    /// A global bundle adjustment runs whenever the model has grown by this factor since the last one. Default 1.5.
+    pub global_ba_growth_ratio: f64,
+    /// Rounds of global bundle adjustment, filtering and retriangulation at the end. Default 3.
+    pub final_ba_rounds: usize,
+    /// Scale of the robust (Cauchy) loss of bundle adjustment, in pixels; 0 for plain least squares.
+    /// Default 1.
+    pub ba_loss_scale_px: f64,
+    /// The seed from which every RANSAC seed is derived.
+    pub seed: u64,
+}
+
+impl Default for MapperOptions {
+    fn default() -> Self {
+        Self {
+            two_view: TwoViewOptions::default(),
+            min_pair_inliers: 15,
+            init_min_inliers: 50,
+            init_min_tri_angle_deg: 2.0,
+            init_max_h_inlier_ratio: 0.8,
+            init_num_candidates: 5,
+            init_min_points: 30,
+            min_num_2d3d: 12,
+            abs_pose_max_error_px: 4.0,
+            abs_pose_min_inliers: 12,
+            abs_pose_min_inlier_ratio: 0.25,
+            max_registration_attempts: 2,
+            tri_min_angle_deg: 1.5,
+            tri_max_reproj_error_px: 4.0,
+            filter_max_reproj_error_px: 4.0,
+            filter_min_tri_angle_deg: 1.5,
+            local_ba_num_images: 6,
+            local_ba_max_iterations: 25,
+            global_ba_max_iterations: 100,
+            global_ba_growth_ratio: 1.5,
+            final_ba_rounds: 3,
+            ba_loss_scale_px: 1.0,
+            seed: 0,
+        }
+    }
+}
+
+impl MapperOptions {
+    /// Checks every field; [`SfmError::InvalidOption`] names the first one out of range.
+    pub fn validate(&self) -> Result<(), SfmError> {
+        self.two_view.validate()?;
+        let bad = |field, value: String, reason| {
+            Err(SfmError::InvalidOption {
+                field,
+                value,
+                reason,
+            })
+        };
+        let positive = [
+            ("init_min_tri_angle_deg", self.init_min_tri_angle_deg),
+            ("abs_pose_max_error_px", self.abs_pose_max_error_px),
+            ("tri_max_reproj_error_px", self.tri_max_reproj_error_px),
+            (
+                "filter_max_reproj_error_px",
+                self.filter_max_reproj_error_px,
+            ),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v.to_string(), "must be finite and positive");
+            }
+        }
+        let non_negative = [
+            ("tri_min_angle_deg", self.tri_min_angle_deg),
+            ("filter_min_tri_angle_deg", self.filter_min_tri_angle_deg),
+            ("ba_loss_scale_px", self.ba_loss_scale_px),
+        ];
+        for (field, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v.to_string(), "must be finite and non-negative");
+            }
+        }
+        for (field, v) in [
+            ("init_max_h_inlier_ratio", self.init_max_h_inlier_ratio),
+            ("abs_pose_min_inlier_ratio", self.abs_pose_min_inlier_ratio),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(field, v.to_string(), "must be in [0, 1]");
+            }
+        }
+        if !(self.global_ba_growth_ratio.is_finite() && self.global_ba_growth_ratio > 1.0) {
+            return bad(
+                "global_ba_growth_ratio",
+                self.global_ba_growth_ratio.to_string(),
+                "must be finite and above 1",
+            );
+        }
+        for (field, v) in [
+            ("init_num_candidates", self.init_num_candidates),
+            ("min_num_2d3d", self.min_num_2d3d),
+            ("abs_pose_min_inliers", self.abs_pose_min_inliers),
+            ("max_registration_attempts", self.max_registration_attempts),
+            ("init_min_points", self.init_min_points),
+        ] {
+            if v == 0 {
+                return bad(field, v.to_string(), "must be at least 1");
+            }
+        }
+        if self.abs_pose_min_inliers < 4 {
+            return bad(
+                "abs_pose_min_inliers",
+                self.abs_pose_min_inliers.to_string(),
+                "P3P needs at least 4 (3 plus one to check)",
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_are_named() {
+        assert!(MapperOptions::default().validate().is_ok());
+        let o = MapperOptions {
+            tri_max_reproj_error_px: -1.0,
+            ..Default::default()
+        };
+        match o.validate() {
+            Err(SfmError::InvalidOption { field, .. }) => {
+                assert_eq!(field, "tri_max_reproj_error_px")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}

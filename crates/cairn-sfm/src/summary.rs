@@ -1,0 +1,77 @@
+//! What a run did, as `report/summary.json` shows it: what was registered, what was not and why, the
+//! model's size and its reprojection error before and after the final bundle adjustment.
+
+use serde::Serialize;
+
+/// The verification of one image pair.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PairReport {
+    pub image_a: String,
+    pub image_b: String,
+    pub num_matches: usize,
+    pub num_inliers: usize,
+    /// `Calibrated`, `Planar`, … or `NotVerified` when the pair had too few matches to try.
+    pub configuration: String,
+    pub num_inliers_e: usize,
+    pub num_inliers_f: usize,
+    pub num_inliers_h: usize,
+    pub median_tri_angle_deg: Option<f64>,
+    /// Whether its inliers entered the tracks.
+    pub used: bool,
+    /// Why it was not used, when it was not.
+    pub note: Option<String>,
+}
+
+/// One try of an initial pair.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct InitialPairAttempt {
+    pub image_a: String,
+    pub image_b: String,
+    pub num_inliers: usize,
+    pub median_tri_angle_deg: Option<f64>,
+    pub accepted: bool,
+    pub num_points: usize,
+    pub reason: Option<String>,
+}
+
+/// An image the mapper could not register, and why.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ImageFailure {
+    pub image: String,
+    pub reason: String,
+}
+
+/// A bundle adjustment's outcome.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BaReport {
+    pub num_iterations: usize,
+    /// Half the sum of the (robust) squared errors, px², as the solver reports it.
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    pub termination: String,
+    pub usable: bool,
+}
+
+/// The summary of a mapper run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct SfmSummary {
+    pub num_images: usize,
+    pub num_registered_images: usize,
+    /// In registration order.
+    pub registered_images: Vec<String>,
+    pub unregistered_images: Vec<ImageFailure>,
+    pub initial_pair: Option<[String; 2]>,
+    pub initial_pair_attempts: Vec<InitialPairAttempt>,
+    pub pairs: Vec<PairReport>,
+    pub num_tracks: usize,
+    /// Matches left out of the tracks because they joined two keypoints of one image.
+    pub num_track_conflicts: usize,
+    pub num_points: usize,
+    pub num_observations: usize,
+    pub mean_track_length: f64,
+    pub mean_reprojection_error_before_final_ba_px: Option<f64>,
+    pub mean_reprojection_error_after_final_ba_px: Option<f64>,
+    pub final_ba: Option<BaReport>,
+    pub num_local_ba: usize,
+    pub num_global_ba: usize,
+}

@@ -1,0 +1,130 @@
+//! The mapper on seeded synthetic scenes: 1 px noise, 20 % outlier observations (so that about a third
+//! of the matches are wrong), 5 to 30 cameras. Every camera registers, rotations within 0.2° of the truth
+//! after Sim(3) alignment.
+
+use cairn_sfm::{InputImage, Mapper, MapperOptions, MatchGraph, PairInput};
+use cairn_testkit::{CameraLayout, SceneConfig, SyntheticScene, compare};
+
+/// The mapper's input from a scene; with `ring_neighbours`, only pairs at most that many positions apart
+/// on the ring (what a sequential matcher would give, and far fewer pairs to verify).
+fn graph(scene: &SyntheticScene, ring_neighbours: Option<u32>) -> MatchGraph {
+    let n = scene.images.len() as u32;
+    let near = |a: u32, b: u32| {
+        ring_neighbours.is_none_or(|k| {
+            let d = a.abs_diff(b);
+            d.min(n - d) <= k
+        })
+    };
+    MatchGraph {
+        cameras: scene.cameras.clone(),
+        images: scene
+            .images
+            .iter()
+            .map(|i| InputImage {
+                id: i.id,
+                name: i.name.clone(),
+                camera_id: i.camera_id,
+                keypoints: i.keypoints.iter().map(|k| k.xy).collect(),
+                colors: Vec::new(),
+            })
+            .collect(),
+        pairs: scene
+            .correspondences_by_pair()
+            .into_iter()
+            .filter(|((a, b), _)| near(a.0, b.0))
+            .map(|((a, b), cs)| PairInput {
+                image_a: a,
+                image_b: b,
+                matches: cs
+                    .iter()
+                    .map(|c| (c.point2d_idx_a, c.point2d_idx_b))
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
+fn check(config: SceneConfig, ring_neighbours: Option<u32>) {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
+    let t0 = std::time::Instant::now();
+    let scene = SyntheticScene::generate(&config).unwrap();
+    let out = Mapper::new(MapperOptions::default())
+        .unwrap()
+        .run(&graph(&scene, ring_neighbours))
+        .unwrap();
+    let s = &out.summary;
+    assert_eq!(
+        s.num_registered_images, config.num_cameras,
+        "{:?}: {:#?}",
+        config.layout, s.unregistered_images
+    );
+    let cmp = compare(&out.reconstruction, &scene.truth).unwrap();
+    let after = s.mean_reprojection_error_after_final_ba_px.unwrap();
+    eprintln!(
+        "{} cameras {:?}: max rotation error {:.4}°, points {}, error {:.3} -> {:.3} px",
+        config.num_cameras,
+        config.layout,
+        cmp.max_rotation_error_deg,
+        s.num_points,
+        s.mean_reprojection_error_before_final_ba_px.unwrap(),
+        after
+    );
+    for im in &cmp.images {
+        eprintln!(
+            "  {} rot {:.4}° centre {:.4}",
+            im.name, im.rotation_error_deg, im.relative_center_error
+        );
+    }
+    eprintln!("time {:.1} s", t0.elapsed().as_secs_f64());
+    assert!(
+        cmp.max_rotation_error_deg < 0.2,
+        "{}",
+        cmp.max_rotation_error_deg
+    );
+    // 1 px noise per coordinate gives a mean error norm of about 1.25 px before fitting.
+    assert!(after < 1.5, "{after}");
+}
+
+fn config(num_cameras: usize, layout: CameraLayout, num_points: usize, seed: u64) -> SceneConfig {
+    SceneConfig {
+        num_cameras,
+        layout,
+        num_points,
+        noise_px: 1.0,
+        outlier_fraction: 0.2,
+        seed,
+        // Close enough that the points fill a good part of the image: far away, a small rotation and a
+        // sideways shift of the camera look alike and 1 px of noise would blur them together.
+        camera_distance: 3.0,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn five_cameras_ring() {
+    check(config(5, CameraLayout::Ring, 300, 1), None);
+}
+
+#[test]
+fn twelve_cameras_random() {
+    check(config(12, CameraLayout::Random, 300, 2), None);
+}
+
+#[test]
+fn thirty_cameras_ring() {
+    check(config(30, CameraLayout::Ring, 400, 3), Some(3));
+}
+
+#[test]
+fn deterministic() {
+    let scene = SyntheticScene::generate(&config(6, CameraLayout::Ring, 200, 4)).unwrap();
+    let g = graph(&scene, None);
+    let mapper = Mapper::new(MapperOptions::default()).unwrap();
+    let a = mapper.run(&g).unwrap();
+    let b = mapper.run(&g).unwrap();
+    assert_eq!(a.reconstruction, b.reconstruction);
+    assert_eq!(a.summary, b.summary);
+}
