@@ -1,0 +1,243 @@
+//! The two database stages the `cairn features` / `cairn match` commands run: extract every image of a
+//! folder into a database, and match the database's images over a pair selection.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cairn_core::CameraModel;
+use rayon::prelude::*;
+
+use crate::FeaturesError;
+use crate::database::Database;
+use crate::matching::{DescriptorMatrix, MatchOptions, match_descriptors};
+use crate::pairs::PairSelection;
+use crate::sift::{Features, SiftOptions, extract_sift_file};
+
+/// File extensions read as images (compared case-insensitively).
+pub const IMAGE_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "pgm", "ppm", "pnm"];
+
+/// How cameras are assigned to images.
+#[derive(Debug, Clone)]
+pub struct CameraOptions {
+    pub model: CameraModel,
+    /// Parameters in COLMAP's order for `model`; `None` uses a prior: focal length 1.2 · max(width, height)
+    /// (COLMAP's default when EXIF has none), principal point at the centre, no distortion.
+    pub params: Option<Vec<f64>>,
+    /// One camera shared by every image (needs equal image sizes).
+    pub single_camera: bool,
+}
+
+impl Default for CameraOptions {
+    fn default() -> Self {
+        Self {
+            model: CameraModel::SimpleRadial,
+            params: None,
+            single_camera: false,
+        }
+    }
+}
+
+/// What [`extract_folder`] did.
+#[derive(Debug, Default)]
+pub struct ExtractReport {
+    pub images: usize,
+    pub keypoints: usize,
+    /// Images already in the database, left as they were.
+    pub skipped_existing: usize,
+    /// Files without an image extension.
+    pub skipped_non_images: Vec<PathBuf>,
+    /// Images that could not be read, with why; the others were processed.
+    pub failed: Vec<FeaturesError>,
+    pub seconds: f64,
+}
+
+/// The image files of `dir` in name order, and the other files.
+pub fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), FeaturesError> {
+    let io = |source| FeaturesError::Io {
+        path: dir.to_path_buf(),
+        source,
+    };
+    let mut images = Vec::new();
+    let mut others = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(io)? {
+        let path = entry.map_err(io)?.path();
+        if !path.is_file() {
+            continue;
+        }
+        let is_image = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| x.eq_ignore_ascii_case(e)));
+        if is_image {
+            images.push(path);
+        } else {
+            others.push(path);
+        }
+    }
+    images.sort();
+    others.sort();
+    Ok((images, others))
+}
+
+/// Extracts SIFT from every image of `dir` and stores cameras, images, keypoints and descriptors in `db`.
+/// Images are named by their file name. `progress(done, total)` is called after each image.
+pub fn extract_folder(
+    dir: &Path,
+    db: &mut Database,
+    sift: &SiftOptions,
+    cams: &CameraOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<ExtractReport, FeaturesError> {
+    sift.validate()?;
+    let t0 = Instant::now();
+    let (paths, others) = list_images(dir)?;
+    let mut report = ExtractReport {
+        skipped_non_images: others,
+        ..Default::default()
+    };
+    let mut todo = Vec::new();
+    for p in paths {
+        let name = file_name(&p);
+        if db.image_by_name(&name)?.is_some() {
+            report.skipped_existing += 1;
+        } else {
+            todo.push((name, p));
+        }
+    }
+    let total = todo.len();
+    let mut shared_camera: Option<(i64, usize, usize)> = None;
+    // Chunks bound memory (one scale space per thread) while keeping every core busy; results are written
+    // in name order, so ids do not depend on thread timing.
+    let chunk = 2 * rayon::current_num_threads().max(1);
+    let mut done = 0;
+    for batch in todo.chunks(chunk) {
+        let results: Vec<Result<Features, FeaturesError>> = batch
+            .par_iter()
+            .map(|(_, p)| extract_sift_file(p, sift))
+            .collect();
+        db.transaction(|db| {
+            for ((name, _), res) in batch.iter().zip(results) {
+                done += 1;
+                progress(done, total);
+                let f = match res {
+                    Ok(f) => f,
+                    Err(e) => {
+                        report.failed.push(e);
+                        continue;
+                    }
+                };
+                let camera_id = match shared_camera {
+                    Some((id, w, h)) if cams.single_camera => {
+                        if (w, h) != (f.width, f.height) {
+                            return Err(FeaturesError::InvalidOption {
+                                name: "single_camera",
+                                reason: format!(
+                                    "image {name} is {}x{}, the shared camera {w}x{h}",
+                                    f.width, f.height
+                                ),
+                            });
+                        }
+                        id
+                    }
+                    _ => {
+                        let params = match &cams.params {
+                            Some(p) => {
+                                cams.model.validate_params(p).map_err(|e| {
+                                    FeaturesError::InvalidOption {
+                                        name: "camera_params",
+                                        reason: e.to_string(),
+                                    }
+                                })?;
+                                p.clone()
+                            }
+                            None => cams.model.default_params(
+                                1.2 * f.width.max(f.height) as f64,
+                                f.width as u64,
+                                f.height as u64,
+                            ),
+                        };
+                        let id = db.add_camera(
+                            cams.model.colmap_id(),
+                            f.width as u64,
+                            f.height as u64,
+                            &params,
+                            cams.params.is_some(),
+                        )?;
+                        shared_camera = Some((id, f.width, f.height));
+                        id
+                    }
+                };
+                let image_id = db.add_image(name, camera_id)?;
+                let kps: Vec<[f32; 6]> = f.keypoints.iter().map(|k| k.to_affine()).collect();
+                db.write_keypoints(image_id, &kps)?;
+                db.write_descriptors(image_id, &f.descriptors)?;
+                report.images += 1;
+                report.keypoints += f.len();
+            }
+            Ok(())
+        })?;
+    }
+    report.seconds = t0.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| p.display().to_string())
+}
+
+/// What [`match_database`] did.
+#[derive(Debug, Default)]
+pub struct MatchReport {
+    pub images: usize,
+    pub pairs: usize,
+    pub matches: usize,
+    pub seconds: f64,
+}
+
+/// Matches the database's images (in id order) over `selection` and writes the putative matches.
+pub fn match_database(
+    db: &mut Database,
+    selection: &PairSelection,
+    opts: &MatchOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<MatchReport, FeaturesError> {
+    opts.validate()?;
+    let t0 = Instant::now();
+    let images = db.images()?;
+    let mats: Vec<DescriptorMatrix> = images
+        .iter()
+        .map(|im| DescriptorMatrix::from_u8(&db.read_descriptors(im.image_id)?))
+        .collect::<Result<_, _>>()?;
+    let pairs = selection.pairs(images.len());
+    let total = pairs.len();
+    let mut report = MatchReport {
+        images: images.len(),
+        ..Default::default()
+    };
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    // Batches of pairs keep the written order fixed and the memory of pending results small.
+    for batch in pairs.chunks(64) {
+        let results: Vec<Result<Vec<[u32; 2]>, FeaturesError>> = batch
+            .par_iter()
+            .map(|&(i, j)| {
+                let m = match_descriptors(&mats[i], &mats[j], opts);
+                let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                progress(d, total);
+                m
+            })
+            .collect();
+        db.transaction(|db| {
+            for (&(i, j), m) in batch.iter().zip(results) {
+                let m = m?;
+                db.write_matches(images[i].image_id, images[j].image_id, &m)?;
+                report.pairs += 1;
+                report.matches += m.len();
+            }
+            Ok(())
+        })?;
+    }
+    report.seconds = t0.elapsed().as_secs_f64();
+    Ok(report)
+}
