@@ -27,7 +27,7 @@ use crate::loss::Loss;
 use crate::options::SolverOptions;
 use crate::problem::BundleProblem;
 use crate::residual::{MAX_CAMERA_PARAMS, fill_pose_point, project, project_with_jacobians};
-use crate::structure::{NONE, Structure};
+use crate::structure::{PointTerm, Structure};
 use crate::summary::{IterationSummary, PhaseTimes, Summary, Termination};
 use crate::sync::SharedMut;
 
@@ -93,14 +93,14 @@ impl State {
     /// The norm of the free parameters (rotations as angle-axis vectors), for the parameter tolerance.
     fn free_norm(&self, st: &Structure) -> f64 {
         let mut sq = 0.0;
-        for (i, &b) in st.pose_block.iter().enumerate() {
-            if b != NONE {
+        for (i, &col) in st.pose_col.iter().enumerate() {
+            if col != usize::MAX {
                 sq += angle_axis_from_quat(&self.rotation[i]).norm_squared()
                     + self.translation[i].norm_squared();
             }
         }
-        for (i, &b) in st.intr_block.iter().enumerate() {
-            if b != NONE {
+        for (i, &col) in st.intr_col.iter().enumerate() {
+            if col != usize::MAX {
                 let off = st.intr_offset[i];
                 for &j in &st.intr_free[i][..st.intr_num_free[i] as usize] {
                     sq += self.intrinsics[off + j as usize].powi(2);
@@ -124,7 +124,7 @@ struct Work {
     jc: Vec<f64>,
     /// Point Jacobian, per observation 2×3 row-major.
     jp: Vec<[f64; 6]>,
-    /// `W = J_cᵀ J_p`, per observation `wmax × 3`.
+    /// `W = J_cᵀ J_p`, per observation stored transposed: 3 rows of `wmax`.
     w: Vec<f64>,
     /// `Y = W H_p⁻¹`, per observation `wmax × 3`.
     y: Vec<f64>,
@@ -141,6 +141,8 @@ struct Work {
     hcc: Vec<f64>,
     cdiag: Vec<f64>,
     s: Vec<f64>,
+    /// Per chunk of points, its share of the Schur products (see `Structure::chunk_terms`).
+    s_chunks: Vec<f64>,
     rhs: Vec<f64>,
     dc: Vec<f64>,
     dp: Vec<[f64; 3]>,
@@ -166,6 +168,7 @@ impl Work {
             hcc: vec![0.0; st.s_len],
             cdiag: vec![0.0; st.nc],
             s: vec![0.0; st.s_len],
+            s_chunks: vec![0.0; st.s_len.max(1) * (st.chunk_terms.len() - 1)],
             rhs: vec![0.0; st.nc],
             dc: vec![0.0; st.nc],
             dp: vec![[0.0; 3]; st.num_points],
@@ -600,7 +603,7 @@ fn linearize(
     }
     let width = st.obs_width[o] as usize;
     let (row0, row1) = jc.split_at_mut(wmax);
-    if st.obs_pblock[o] != NONE {
+    if st.pose_col[pose] != usize::MAX {
         let mask = &st.pose_mask[pose];
         for c in 0..6 {
             let keep = if mask[c] { 0.0 } else { scale };
@@ -608,7 +611,7 @@ fn linearize(
             row1[c] = keep * pose_j[1][c];
         }
     }
-    if st.obs_iblock[o] != NONE {
+    if st.intr_col[intr] != usize::MAX {
         let icol = st.obs_icol[o] as usize;
         let nf = st.intr_num_free[intr] as usize;
         for (c, &idx) in st.intr_free[intr][..nf].iter().enumerate() {
@@ -617,11 +620,14 @@ fn linearize(
         }
     }
     if st.point_free[point] {
+        // Stored transposed, `Wᵀ` as 3 rows of `wmax`, so that the Schur products run along rows.
+        let (w0, rest) = w.split_at_mut(wmax);
+        let (w1, w2) = rest.split_at_mut(wmax);
         for c in 0..width {
             let (a0, a1) = (row0[c], row1[c]);
-            w[c * 3] = a0 * jp[0] + a1 * jp[3];
-            w[c * 3 + 1] = a0 * jp[1] + a1 * jp[4];
-            w[c * 3 + 2] = a0 * jp[2] + a1 * jp[5];
+            w0[c] = a0 * jp[0] + a1 * jp[3];
+            w1[c] = a0 * jp[1] + a1 * jp[4];
+            w2[c] = a0 * jp[2] + a1 * jp[5];
         }
     }
     Some(cost)
@@ -693,7 +699,7 @@ fn eliminate_points(st: &Structure, ws: &mut Work, lambda: f64) -> bool {
                 let wo = &w[o * 3 * wmax..];
                 let yo = &mut yp[(o - o0) * 3 * wmax..];
                 for c in 0..width {
-                    let (a, b, d) = (wo[c * 3], wo[c * 3 + 1], wo[c * 3 + 2]);
+                    let (a, b, d) = (wo[c], wo[wmax + c], wo[2 * wmax + c]);
                     for k in 0..3 {
                         yo[c * 3 + k] = a * hi[k] + b * hi[3 + k] + d * hi[6 + k];
                     }
@@ -707,6 +713,36 @@ fn eliminate_points(st: &Structure, ws: &mut Work, lambda: f64) -> bool {
 fn form_reduced_system(st: &Structure, ws: &mut Work, lambda: f64) {
     let wmax = st.wmax;
     let (w, y, hcc, cdiag) = (&ws.w, &ws.y, &ws.hcc, &ws.cdiag);
+    // The products, per chunk of points into a private copy of S, reading Y and W in order.
+    let len = st.s_len.max(1);
+    ws.s_chunks
+        .par_chunks_mut(len)
+        .enumerate()
+        .for_each(|(c, buf)| {
+            buf.fill(0.0);
+            for t in &st.point_terms[st.chunk_terms[c]..st.chunk_terms[c + 1]] {
+                let blk = t.blk as usize;
+                let (dk, dl) = (
+                    st.block_dim[st.s_row[blk] as usize],
+                    st.block_dim[st.s_col[blk] as usize],
+                );
+                let out = &mut buf[st.s_offset[blk]..st.s_offset[blk + 1]];
+                // Fixed sizes for the common blocks (a pose; a pose with f, k1, k2; a pose with a 2-
+                // or 4-parameter camera's free ones) let the compiler unroll and vectorise.
+                match (dk, dl) {
+                    (9, 9) => add_product::<9, 9>(t, y, w, wmax, out),
+                    (6, 6) => add_product::<6, 6>(t, y, w, wmax, out),
+                    (8, 8) => add_product::<8, 8>(t, y, w, wmax, out),
+                    (10, 10) => add_product::<10, 10>(t, y, w, wmax, out),
+                    (6, 3) => add_product::<6, 3>(t, y, w, wmax, out),
+                    (3, 6) => add_product::<3, 6>(t, y, w, wmax, out),
+                    (3, 3) => add_product::<3, 3>(t, y, w, wmax, out),
+                    _ => add_product_dyn(t, y, w, wmax, dk, dl, out),
+                }
+            }
+        });
+    let chunks = &ws.s_chunks;
+    let num_chunks = st.chunk_terms.len() - 1;
     {
         let s = SharedMut::new(&mut ws.s);
         (0..st.num_s_blocks()).into_par_iter().for_each(|blk| {
@@ -716,21 +752,16 @@ fn form_reduced_system(st: &Structure, ws: &mut Work, lambda: f64) {
             // SAFETY: block `blk` owns its value range.
             let out = unsafe { s.slice(off, dk * dl) };
             out.copy_from_slice(&hcc[off..off + dk * dl]);
+            for c in 0..num_chunks {
+                let part = &chunks[c * len + off..c * len + off + dk * dl];
+                for (v, p) in out.iter_mut().zip(part) {
+                    *v -= p;
+                }
+            }
             if k == l {
                 let ok = st.block_offset[k];
                 for i in 0..dk {
                     out[i * dk + i] += lambda * cdiag[ok + i].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
-                }
-            }
-            for t in &st.y_terms[st.y_start[blk]..st.y_start[blk + 1]] {
-                let ya = &y[(t.a as usize * wmax + t.ca as usize) * 3..];
-                let wb = &w[(t.b as usize * wmax + t.cb as usize) * 3..];
-                for i in 0..dk {
-                    let (y0, y1, y2) = (ya[i * 3], ya[i * 3 + 1], ya[i * 3 + 2]);
-                    let row = &mut out[i * dl..(i + 1) * dl];
-                    for (j, v) in row.iter_mut().enumerate() {
-                        *v -= y0 * wb[j * 3] + y1 * wb[j * 3 + 1] + y2 * wb[j * 3 + 2];
-                    }
                 }
             }
         });
@@ -760,6 +791,56 @@ fn form_reduced_system(st: &Structure, ws: &mut Work, lambda: f64) {
     });
 }
 
+/// `out += Y_a[ca.., :] W_b[cb.., :]ᵀ` for a `DK × DL` block.
+#[inline(always)]
+fn add_product<const DK: usize, const DL: usize>(
+    t: &PointTerm,
+    y: &[f64],
+    w: &[f64],
+    wmax: usize,
+    out: &mut [f64],
+) {
+    let ya = &y[(t.a as usize * wmax + t.ca as usize) * 3..][..DK * 3];
+    let base = t.b as usize * 3 * wmax + t.cb as usize;
+    let w0 = &w[base..base + DL];
+    let w1 = &w[base + wmax..base + wmax + DL];
+    let w2 = &w[base + 2 * wmax..base + 2 * wmax + DL];
+    let out = &mut out[..DK * DL];
+    for i in 0..DK {
+        let (y0, y1, y2) = (ya[i * 3], ya[i * 3 + 1], ya[i * 3 + 2]);
+        let row = &mut out[i * DL..(i + 1) * DL];
+        for j in 0..DL {
+            row[j] += y0 * w0[j] + y1 * w1[j] + y2 * w2[j];
+        }
+    }
+}
+
+/// [`add_product`] for any block size.
+fn add_product_dyn(
+    t: &PointTerm,
+    y: &[f64],
+    w: &[f64],
+    wmax: usize,
+    dk: usize,
+    dl: usize,
+    out: &mut [f64],
+) {
+    let ya = &y[(t.a as usize * wmax + t.ca as usize) * 3..];
+    let base = t.b as usize * 3 * wmax + t.cb as usize;
+    let (w0, w1, w2) = (
+        &w[base..base + dl],
+        &w[base + wmax..base + wmax + dl],
+        &w[base + 2 * wmax..base + 2 * wmax + dl],
+    );
+    for i in 0..dk {
+        let (y0, y1, y2) = (ya[i * 3], ya[i * 3 + 1], ya[i * 3 + 2]);
+        let row = &mut out[i * dl..(i + 1) * dl];
+        for (j, v) in row.iter_mut().enumerate() {
+            *v += y0 * w0[j] + y1 * w1[j] + y2 * w2[j];
+        }
+    }
+}
+
 /// Gathers the camera-side step of observation `o` in its local column order.
 #[inline(always)]
 fn local_step(
@@ -769,16 +850,16 @@ fn local_step(
     out: &mut [f64; 6 + MAX_CAMERA_PARAMS],
 ) -> usize {
     let mut width = 0;
-    let pb = st.obs_pblock[o];
-    if pb != NONE {
-        let off = st.block_offset[pb as usize];
-        out[..6].copy_from_slice(&dc[off..off + 6]);
+    let pc = st.pose_col[st.obs_pose[o] as usize];
+    if pc != usize::MAX {
+        out[..6].copy_from_slice(&dc[pc..pc + 6]);
         width = 6;
     }
-    let ib = st.obs_iblock[o];
-    if ib != NONE {
-        let (off, d) = (st.block_offset[ib as usize], st.block_dim[ib as usize]);
-        out[width..width + d].copy_from_slice(&dc[off..off + d]);
+    let intr = st.obs_intr[o] as usize;
+    let ic = st.intr_col[intr];
+    if ic != usize::MAX {
+        let d = st.intr_num_free[intr] as usize;
+        out[width..width + d].copy_from_slice(&dc[ic..ic + d]);
         width += d;
     }
     width
@@ -844,11 +925,10 @@ fn model_decrease(st: &Structure, ws: &mut Work) -> f64 {
 
 /// `candidate = x ⊞ δ`: rotations by `Exp(δω) R`, everything else by addition.
 fn apply_step(st: &Structure, x: &State, ws: &Work, candidate: &mut State) {
-    for (i, &b) in st.pose_block.iter().enumerate() {
-        if b == NONE {
+    for (i, &off) in st.pose_col.iter().enumerate() {
+        if off == usize::MAX {
             continue;
         }
-        let off = st.block_offset[b as usize];
         let d = &ws.dc[off..off + 6];
         let mask = &st.pose_mask[i];
         let pick = |c: usize| if mask[c] { 0.0 } else { d[c] };
@@ -860,13 +940,12 @@ fn apply_step(st: &Structure, x: &State, ws: &Work, candidate: &mut State) {
         candidate.rotation_matrix[i] = q.to_rotation_matrix().into_inner();
         candidate.translation[i] = x.translation[i] + Vector3::new(pick(3), pick(4), pick(5));
     }
-    for (i, &b) in st.intr_block.iter().enumerate() {
+    for (i, &off) in st.intr_col.iter().enumerate() {
         let (o0, o1) = (st.intr_offset[i], st.intr_offset[i + 1]);
         candidate.intrinsics[o0..o1].copy_from_slice(&x.intrinsics[o0..o1]);
-        if b == NONE {
+        if off == usize::MAX {
             continue;
         }
-        let off = st.block_offset[b as usize];
         for (c, &idx) in st.intr_free[i][..st.intr_num_free[i] as usize]
             .iter()
             .enumerate()

@@ -22,6 +22,23 @@ pub(crate) struct Term {
     pub cb: u8,
 }
 
+/// A `Y_a W_bᵀ` product of two observations of one point, and the block of `S` it adds to.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PointTerm {
+    pub a: u32,
+    pub b: u32,
+    pub ca: u8,
+    pub cb: u8,
+    pub blk: u32,
+}
+
+/// The Schur products are summed per chunk of points into a private copy of `S` (points' observations
+/// are contiguous, so the products read memory in order), then the copies are added in chunk order.
+/// Their number is fixed by the problem, not the thread count, so the sums do not depend on threads.
+pub(crate) const MAX_SCHUR_CHUNKS: usize = 8;
+/// Cap on the memory of the copies of `S`, in f64 values.
+const SCHUR_COPIES_MAX_VALUES: usize = 8 << 20;
+
 pub(crate) struct Structure {
     // Camera-side blocks: the free poses (6 local coordinates each) and intrinsics (their free
     // parameters), in the order poses, then intrinsics.
@@ -31,9 +48,12 @@ pub(crate) struct Structure {
     pub block_offset: Vec<usize>,
     /// Size of the reduced system.
     pub nc: usize,
-    pub pose_block: Vec<u32>,
+    /// Where each pose's 6 coordinates and each camera's free parameters start in the reduced system
+    /// (`usize::MAX` when constant). A camera used by one free pose alone shares that pose's block, after
+    /// its 6 coordinates, so the observation touches one block instead of two.
+    pub pose_col: Vec<usize>,
     pub pose_mask: Vec<[bool; 6]>,
-    pub intr_block: Vec<u32>,
+    pub intr_col: Vec<usize>,
     pub intr_model: Vec<CameraModel>,
     /// Offsets of each camera's parameters in the flat parameter array.
     pub intr_offset: Vec<usize>,
@@ -48,9 +68,6 @@ pub(crate) struct Structure {
     pub obs_intr: Vec<u32>,
     pub obs_point: Vec<u32>,
     pub obs_pixel: Vec<[f64; 2]>,
-    /// Block of the pose (or NONE) and of the intrinsics (or NONE) of each observation.
-    pub obs_pblock: Vec<u32>,
-    pub obs_iblock: Vec<u32>,
     /// First local column of the intrinsics (6 when the pose is free, else 0).
     pub obs_icol: Vec<u8>,
     pub obs_width: Vec<u8>,
@@ -77,9 +94,10 @@ pub(crate) struct Structure {
     /// `J_cᵀ J_c` products of one observation (a == b).
     pub h_start: Vec<usize>,
     pub h_terms: Vec<Term>,
-    /// `Y_a W_bᵀ` products of two observations of the same (eliminated) point.
-    pub y_start: Vec<usize>,
-    pub y_terms: Vec<Term>,
+    /// `Y_a W_bᵀ` products of two observations of the same (eliminated) point, in point order, cut
+    /// into `chunk_terms.len() - 1` chunks.
+    pub point_terms: Vec<PointTerm>,
+    pub chunk_terms: Vec<usize>,
     /// For each block row, the blocks of the full symmetric matrix in it: (block, transposed).
     pub row_adj_start: Vec<usize>,
     pub row_adj: Vec<(u32, bool)>,
@@ -89,26 +107,33 @@ pub(crate) struct Structure {
 
 impl Structure {
     pub fn build(problem: &BundleProblem) -> Self {
-        // Camera-side blocks.
-        let mut block_dim = Vec::new();
-        let mut pose_block = vec![NONE; problem.poses.len()];
-        let mut pose_mask = Vec::with_capacity(problem.poses.len());
-        // Only blocks that some observation touches enter the system: an unobserved free pose has a zero
-        // row and would make the system singular.
-        let mut pose_used = vec![false; problem.poses.len()];
-        let mut intr_used = vec![false; problem.intrinsics.len()];
+        // Camera-side blocks. Only blocks that some observation touches enter the system: an unobserved
+        // free pose has a zero row and would make the system singular.
+        let np = problem.poses.len();
+        let ni = problem.intrinsics.len();
+        let mut pose_used = vec![false; np];
+        let mut intr_used = vec![false; ni];
+        // The one pose that uses each intrinsics (and the one intrinsics of each pose), or NONE when there
+        // are several: a camera private to one image joins that image's pose block.
+        let mut intr_pose = vec![NONE - 1; ni];
+        let mut pose_intr = vec![NONE - 1; np];
         for obs in &problem.observations {
-            pose_used[obs.pose as usize] = true;
-            intr_used[obs.intrinsics as usize] = true;
+            let (p, c) = (obs.pose as usize, obs.intrinsics as usize);
+            pose_used[p] = true;
+            intr_used[c] = true;
+            intr_pose[c] = match intr_pose[c] {
+                x if x == NONE - 1 || x == obs.pose => obs.pose,
+                _ => NONE,
+            };
+            pose_intr[p] = match pose_intr[p] {
+                x if x == NONE - 1 || x == obs.intrinsics => obs.intrinsics,
+                _ => NONE,
+            };
         }
-        for (i, pose) in problem.poses.iter().enumerate() {
-            pose_mask.push(pose.constant);
-            if pose_used[i] && pose.constant.iter().any(|c| !c) {
-                pose_block[i] = block_dim.len() as u32;
-                block_dim.push(6);
-            }
-        }
-        let mut intr_block = vec![NONE; problem.intrinsics.len()];
+        let pose_mask: Vec<[bool; 6]> = problem.poses.iter().map(|p| p.constant).collect();
+        let pose_free: Vec<bool> = (0..np)
+            .map(|i| pose_used[i] && pose_mask[i].iter().any(|c| !c))
+            .collect();
         let mut intr_model = Vec::new();
         let mut intr_offset = vec![0];
         let mut intr_free = Vec::new();
@@ -123,9 +148,37 @@ impl Structure {
             intr_offset.push(intr_offset[i] + cam.params.len());
             intr_free.push(arr);
             intr_num_free.push(free.len() as u8);
-            if intr_used[i] && !free.is_empty() {
-                intr_block[i] = block_dim.len() as u32;
-                block_dim.push(free.len());
+        }
+        let intr_free_used = |c: usize| intr_used[c] && intr_num_free[c] > 0;
+        let merged = |c: usize| -> bool {
+            let p = intr_pose[c];
+            intr_free_used(c)
+                && p < NONE - 1
+                && pose_free[p as usize]
+                && pose_intr[p as usize] == c as u32
+        };
+        let mut block_dim = Vec::new();
+        let mut pose_block = vec![NONE; np];
+        let mut intr_block = vec![NONE; ni];
+        let mut intr_in_block = vec![0usize; ni];
+        for i in 0..np {
+            if pose_free[i] {
+                pose_block[i] = block_dim.len() as u32;
+                let c = pose_intr[i];
+                let extra = if c < NONE - 1 && merged(c as usize) {
+                    intr_block[c as usize] = pose_block[i];
+                    intr_in_block[c as usize] = 6;
+                    intr_num_free[c as usize] as usize
+                } else {
+                    0
+                };
+                block_dim.push(6 + extra);
+            }
+        }
+        for c in 0..ni {
+            if intr_free_used(c) && !merged(c) {
+                intr_block[c] = block_dim.len() as u32;
+                block_dim.push(intr_num_free[c] as usize);
             }
         }
         let num_blocks = block_dim.len();
@@ -134,6 +187,25 @@ impl Structure {
             block_offset[k + 1] = block_offset[k] + block_dim[k];
         }
         let nc = block_offset[num_blocks];
+        let pose_col: Vec<usize> = pose_block
+            .iter()
+            .map(|&b| {
+                if b == NONE {
+                    usize::MAX
+                } else {
+                    block_offset[b as usize]
+                }
+            })
+            .collect();
+        let intr_col: Vec<usize> = (0..ni)
+            .map(|c| {
+                if intr_block[c] == NONE {
+                    usize::MAX
+                } else {
+                    block_offset[intr_block[c] as usize] + intr_in_block[c]
+                }
+            })
+            .collect();
 
         // Observations sorted by point.
         let num_points = problem.points.len();
@@ -144,6 +216,8 @@ impl Structure {
         let mut obs_intr = Vec::with_capacity(num_obs);
         let mut obs_point = Vec::with_capacity(num_obs);
         let mut obs_pixel = Vec::with_capacity(num_obs);
+        // The (at most two) blocks of each observation: its pose's (or NONE) and, unless merged into
+        // it, its camera's (or NONE).
         let mut obs_pblock = Vec::with_capacity(num_obs);
         let mut obs_iblock = Vec::with_capacity(num_obs);
         let mut obs_icol = Vec::with_capacity(num_obs);
@@ -152,13 +226,17 @@ impl Structure {
         for &i in &order {
             let obs = &problem.observations[i as usize];
             let pb = pose_block[obs.pose as usize];
-            let ib = intr_block[obs.intrinsics as usize];
+            let mut ib = intr_block[obs.intrinsics as usize];
             let icol = if pb == NONE { 0 } else { 6 };
             let iw = if ib == NONE {
                 0
             } else {
-                block_dim[ib as usize]
+                intr_num_free[obs.intrinsics as usize] as usize
             };
+            // A merged camera is one block with the pose: the observation touches only that block.
+            if ib == pb {
+                ib = NONE;
+            }
             obs_pose.push(obs.pose);
             obs_intr.push(obs.intrinsics);
             obs_point.push(obs.point);
@@ -213,6 +291,7 @@ impl Structure {
         // Terms of the reduced system, keyed by block pair (row <= col).
         let mut h_list: Vec<(u32, u32, Term)> = Vec::new();
         let mut y_list: Vec<(u32, u32, Term)> = Vec::new();
+        let mut term_point: Vec<u32> = Vec::new();
         for o in 0..num_obs {
             for (k, ck) in blocks_of(o) {
                 for (l, cl) in blocks_of(o) {
@@ -244,6 +323,7 @@ impl Structure {
                                     cb: cl,
                                 };
                                 y_list.push((k, l, t));
+                                term_point.push(p as u32);
                             }
                         }
                     }
@@ -252,6 +332,7 @@ impl Structure {
         }
         // A fixed summation order: by block pair, then by observation pair.
         h_list.par_sort_unstable();
+        let y_list_by_point = y_list.clone();
         y_list.par_sort_unstable();
         // Every diagonal block exists (it carries the damping), then the pairs the terms name.
         let mut pairs: Vec<(u32, u32)> = (0..num_blocks as u32).map(|k| (k, k)).collect();
@@ -283,7 +364,35 @@ impl Structure {
             (start, list.iter().map(|&(_, _, t)| t).collect())
         };
         let (h_start, h_terms) = group(&h_list);
-        let (y_start, y_terms) = group(&y_list);
+        // The point-ordered products, and their chunks (cut at point boundaries, about equal in size).
+        let point_terms: Vec<PointTerm> = y_list_by_point
+            .iter()
+            .map(|&(k, l, t)| PointTerm {
+                a: t.a,
+                b: t.b,
+                ca: t.ca,
+                cb: t.cb,
+                blk: index((k, l)),
+            })
+            .collect();
+        let num_chunks = (SCHUR_COPIES_MAX_VALUES / s_offset[num_s].max(1))
+            .clamp(1, MAX_SCHUR_CHUNKS)
+            .min(point_terms.len().max(1));
+        let mut chunk_terms = vec![0usize];
+        let target = point_terms.len().div_ceil(num_chunks);
+        let mut i = 0;
+        while i < point_terms.len() {
+            // Advance by about `target` terms, then to the end of that point's terms.
+            let mut j = (i + target).min(point_terms.len());
+            while j < point_terms.len() && term_point[j] == term_point[j - 1] {
+                j += 1;
+            }
+            chunk_terms.push(j);
+            i = j;
+        }
+        if chunk_terms.len() == 1 {
+            chunk_terms.push(0);
+        }
         let s_diag = (0..num_blocks as u32).map(|k| index((k, k))).collect();
 
         // Row adjacency of the symmetric matrix for products.
@@ -306,9 +415,9 @@ impl Structure {
             block_dim,
             block_offset,
             nc,
-            pose_block,
+            pose_col,
             pose_mask,
-            intr_block,
+            intr_col,
             intr_model,
             intr_offset,
             intr_free,
@@ -319,8 +428,6 @@ impl Structure {
             obs_intr,
             obs_point,
             obs_pixel,
-            obs_pblock,
-            obs_iblock,
             obs_icol,
             obs_width,
             num_points,
@@ -336,8 +443,8 @@ impl Structure {
             s_diag,
             h_start,
             h_terms,
-            y_start,
-            y_terms,
+            point_terms,
+            chunk_terms,
             row_adj_start,
             row_adj,
             behind_too: problem.project_behind_camera,
