@@ -116,7 +116,7 @@ fn has_collinear_triple(p: &[Vector2<f64>]) -> bool {
 }
 
 /// RANSAC estimator of H from pixel matches; residual: squared symmetric transfer error in px². The local
-/// optimisation re-fits by the DLT on the inliers.
+/// optimisation re-fits by the DLT on the inliers; the final model is refined by [`refine_homography`].
 #[derive(Clone, Debug)]
 pub struct HomographyEstimator<'a> {
     x1: &'a [Vector2<f64>],
@@ -180,4 +180,74 @@ impl Estimator for HomographyEstimator<'_> {
     fn fit_nonminimal(&self, inliers: &[usize], _model: &Homography) -> Option<Homography> {
         self.fit(inliers)
     }
+
+    fn refine(&self, inliers: &[usize], model: &Homography) -> Option<Homography> {
+        refine_homography(model, self.x1, self.x2, inliers, 20)
+    }
+}
+
+/// Non-linear refinement of a homography: Levenberg-Marquardt on the symmetric transfer errors (pixels) of
+/// the matches `indices` (the residuals of [`symmetric_transfer_error_sq`], four per match), with the 8
+/// free entries of the Hartley-normalised `Ĥ` as parameters (its largest entry held fixed, which removes the
+/// scale). Returns the refined homography, or `None` for fewer than five matches or a singular start.
+pub fn refine_homography(
+    model: &Homography,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    indices: &[usize],
+    max_iterations: usize,
+) -> Option<Homography> {
+    if indices.len() < 5 || indices.iter().any(|&i| i >= x1.len().min(x2.len())) {
+        return None;
+    }
+    let t1 = hartley_normalization(indices.iter().map(|&i| &x1[i]))?;
+    let t2 = hartley_normalization(indices.iter().map(|&i| &x2[i]))?;
+    let (t1_inv, t2_inv) = (t1.try_inverse()?, t2.try_inverse()?);
+    let h0 = unit_frobenius(t2 * model.h * t1_inv)?;
+    // Column-major linear index of the largest entry (nalgebra's storage order, as `h[i]` below).
+    let fixed = (0..9)
+        .max_by(|&a, &b| h0[a].abs().total_cmp(&h0[b].abs()))
+        .unwrap_or(8);
+    let free: [usize; 8] = {
+        let mut f = [0usize; 8];
+        let mut k = 0;
+        for i in 0..9 {
+            if i != fixed {
+                f[k] = i;
+                k += 1;
+            }
+        }
+        f
+    };
+    let model_of = |p: &nalgebra::SVector<f64, 8>| {
+        let mut h = h0;
+        for (k, &i) in free.iter().enumerate() {
+            h[i] += p[k];
+        }
+        t2_inv * h * t1
+    };
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    let (p, _) = crate::lm::levenberg_marquardt(
+        nalgebra::SVector::<f64, 8>::zeros(),
+        4 * indices.len(),
+        max_iterations,
+        |p, out| {
+            let h = model_of(p);
+            let Some(h_inv) = h.try_inverse() else {
+                return false;
+            };
+            for (o, &i) in out.chunks_exact_mut(4).zip(indices) {
+                let (Some(a), Some(b)) = (transfer(&h, &x1[i]), transfer(&h_inv, &x2[i])) else {
+                    return false;
+                };
+                // Scaled by 1/√2 so that the cost is the mean of the two directions, as the residual.
+                o[0] = (a.x - x2[i].x) * half;
+                o[1] = (a.y - x2[i].y) * half;
+                o[2] = (b.x - x1[i].x) * half;
+                o[3] = (b.y - x1[i].y) * half;
+            }
+            out.iter().all(|v| v.is_finite())
+        },
+    )?;
+    Homography::new(model_of(&p))
 }

@@ -328,3 +328,23 @@ fn collinear_points_give_no_pose() {
     p3p(&nan, &line[..3], &mut models);
     assert!(models.is_empty());
 }
+
+#[test]
+fn homography_refinement_never_increases_the_transfer_error() {
+    let p = make_pair(41, 0.5, 0.0, PointLayout::Plane);
+    let mut hs = Vec::new();
+    homography_4pt(&p.x1, &p.x2, &mut hs);
+    let dlt = hs[0];
+    let all: Vec<usize> = (0..p.x1.len()).collect();
+    let refined = refine_homography(&dlt, &p.x1, &p.x2, &all, 20).expect("refined");
+    let cost =
+        |h: &Homography, a: &[nalgebra::Vector2<f64>], b: &[nalgebra::Vector2<f64>]| -> f64 {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| symmetric_transfer_error_sq(h, x, y))
+                .sum()
+        };
+    // Never worse on the data it fits; still consistent with the noise-free points (within 1 px RMS).
+    assert!(cost(&refined, &p.x1, &p.x2) <= cost(&dlt, &p.x1, &p.x2));
+    assert!((cost(&refined, &p.x1_true, &p.x2_true) / p.x1.len() as f64).sqrt() < 1.0);
+}
