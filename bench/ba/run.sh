@@ -8,7 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 THREADS="${1:-2}"
 DATA="${CAIRN_DATA:-../shared/data}"
-BUILD=target/bench-ba
+TARGET="${CARGO_TARGET_DIR:-target}"
+BUILD="$TARGET/bench-ba"
 mkdir -p "$BUILD"
 
 if ! [ -e /usr/include/ceres/ceres.h ]; then
@@ -23,34 +24,35 @@ if ! [ -x "$BUILD/ceres_bal" ] || [ bench/ba/ceres_bal.cc -nt "$BUILD/ceres_bal"
     -lgflags -lpthread
 fi
 cargo build --release -q -p cairn
-CAIRN=target/release/cairn
+CAIRN="$TARGET/release/cairn"
 
-# Runs a command under /usr/bin/time; prints "WALL_S PEAK_KB" on fd 3, the command's output on stdout.
+# Runs a command under /usr/bin/time; prints "WALL_S PEAK_KB CPU_S" on fd 3, the command's output on stdout.
 measure() {
   local tf
   tf=$(mktemp)
-  /usr/bin/time -f "%e %M" -o "$tf" "$@"
-  cat "$tf" >&3
+  /usr/bin/time -f "%e %M %U %S" -o "$tf" "$@"
+  awk '{ printf "%s %s %.2f\n", $1, $2, $3 + $4 }' "$tf" >&3
   rm -f "$tf"
 }
 
-printf "%-26s %-9s | %-12s %5s %8s %8s | %-12s %5s %8s %8s | %6s\n" problem solver \
-  "ceres cost" iters wall_s peak_MB "cairn cost" iters wall_s peak_MB ratio
+printf "%-26s %-9s | %-12s %5s %7s %7s %7s | %-12s %5s %7s %7s %7s | %5s %5s\n" problem solver \
+  "ceres cost" iters wall_s cpu_s peak_MB "cairn cost" iters wall_s cpu_s peak_MB ratio cpu_r
 for f in problem-49-7776-pre.txt problem-21-11315-pre.txt; do
   for solver in dense sparse iterative; do
     cm=$( { measure "$BUILD/ceres_bal" "$DATA/bal/$f" --solver $solver --threads "$THREADS" \
       > "$BUILD/ceres-$f-$solver.log"; } 3>&1 ) || true
-    read -r c_wall c_kb <<<"$cm"
-    read -r _ c_init _ c_final _ c_iter _ _ <<<"$(grep '^ceres:' "$BUILD/ceres-$f-$solver.log")"
+    read -r c_wall c_kb c_cpu <<<"$cm"
+    read -r _ _ c_init _ c_final _ c_iter _ _ <<<"$(grep '^ceres:' "$BUILD/ceres-$f-$solver.log")"
     km=$( { measure "$CAIRN" ba "$DATA/bal/$f" --solver $solver --threads "$THREADS" \
       > "$BUILD/cairn-$f-$solver.log"; } 3>&1 )
-    read -r k_wall k_kb <<<"$km"
+    read -r k_wall k_kb k_cpu <<<"$km"
     last=$(tail -1 "$BUILD/cairn-$f-$solver.log")
     k_final=$(sed -E 's/.*final cost ([^,]+),.*/\1/' <<<"$last")
     k_iter=$(sed -E 's/.*iterations ([0-9]+).*/\1/' <<<"$last")
     ratio=$(awk -v a="$k_wall" -v b="$c_wall" 'BEGIN { printf "%.2f", a / b }')
-    printf "%-26s %-9s | %-12s %5s %8s %8.1f | %-12s %5s %8s %8.1f | %6s\n" "$f" $solver \
-      "$c_final" "$c_iter" "$c_wall" "$(awk -v k="$c_kb" 'BEGIN{print k/1024}')" \
-      "$k_final" "$k_iter" "$k_wall" "$(awk -v k="$k_kb" 'BEGIN{print k/1024}')" "$ratio"
+    cpu_ratio=$(awk -v a="$k_cpu" -v b="$c_cpu" 'BEGIN { printf "%.2f", a / b }')
+    printf "%-26s %-9s | %-12s %5s %7s %7s %7.1f | %-12s %5s %7s %7s %7.1f | %5s %5s\n" "$f" $solver \
+      "$c_final" "$c_iter" "$c_wall" "$c_cpu" "$(awk -v k="$c_kb" 'BEGIN{print k/1024}')" \
+      "$k_final" "$k_iter" "$k_wall" "$k_cpu" "$(awk -v k="$k_kb" 'BEGIN{print k/1024}')" "$ratio" "$cpu_ratio"
   done
 done
