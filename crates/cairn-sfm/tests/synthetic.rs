@@ -2,7 +2,24 @@
 //! of the matches are wrong), 5 to 30 cameras. Every camera registers, rotations within 0.2° of the truth
 //! after Sim(3) alignment.
 
+use cairn_geometry::{RansacOptions, TwoViewOptions};
 use cairn_sfm::{InputImage, Mapper, MapperOptions, MatchGraph, PairInput};
+
+/// The default options with at most 2000 RANSAC trials per model: the homography of a non-planar pair
+/// never reaches the adaptive bound and would run all 10 000 trials; E and F need a few hundred at the
+/// outlier rates here. Keeps the tests quick on CI's two cores.
+fn options() -> MapperOptions {
+    MapperOptions {
+        two_view: TwoViewOptions {
+            ransac: RansacOptions {
+                max_trials: 2000,
+                ..RansacOptions::default()
+            },
+            ..TwoViewOptions::default()
+        },
+        ..MapperOptions::default()
+    }
+}
 use cairn_testkit::{CameraLayout, SceneConfig, SyntheticScene, compare};
 
 /// The mapper's input from a scene; with `ring_neighbours`, only pairs at most that many positions apart
@@ -51,7 +68,7 @@ fn check(config: SceneConfig, ring_neighbours: Option<u32>) {
         .try_init();
     let t0 = std::time::Instant::now();
     let scene = SyntheticScene::generate(&config).unwrap();
-    let out = Mapper::new(MapperOptions::default())
+    let out = Mapper::new(options())
         .unwrap()
         .run(&graph(&scene, ring_neighbours))
         .unwrap();
@@ -105,12 +122,12 @@ fn config(num_cameras: usize, layout: CameraLayout, num_points: usize, seed: u64
 
 #[test]
 fn five_cameras_ring() {
-    check(config(5, CameraLayout::Ring, 300, 1), None);
+    check(config(5, CameraLayout::Ring, 400, 1), None);
 }
 
 #[test]
 fn twelve_cameras_random() {
-    check(config(12, CameraLayout::Random, 300, 2), None);
+    check(config(12, CameraLayout::Random, 400, 2), None);
 }
 
 #[test]
@@ -122,9 +139,47 @@ fn thirty_cameras_ring() {
 fn deterministic() {
     let scene = SyntheticScene::generate(&config(6, CameraLayout::Ring, 200, 4)).unwrap();
     let g = graph(&scene, None);
-    let mapper = Mapper::new(MapperOptions::default()).unwrap();
+    let mapper = Mapper::new(options()).unwrap();
     let a = mapper.run(&g).unwrap();
     let b = mapper.run(&g).unwrap();
     assert_eq!(a.reconstruction, b.reconstruction);
     assert_eq!(a.summary, b.summary);
+}
+
+/// A pair with too few matches and an image that cannot be registered are reported, not errors, and the
+/// rest is still reconstructed.
+#[test]
+fn bad_pairs_and_unregistrable_images_are_reported() {
+    let scene = SyntheticScene::generate(&config(6, CameraLayout::Ring, 200, 5)).unwrap();
+    let mut g = graph(&scene, None);
+    // Image 6 keeps a single pair, with 6 matches: too few to verify, so it has no 2-D-3-D correspondences.
+    g.pairs.retain(|p| p.image_b.0 != 6 || p.image_a.0 == 1);
+    for p in &mut g.pairs {
+        if p.image_b.0 == 6 {
+            p.matches.truncate(6);
+        }
+    }
+    let out = Mapper::new(options()).unwrap().run(&g).unwrap();
+    let s = &out.summary;
+    assert_eq!(s.num_registered_images, 5);
+    let bad = s
+        .pairs
+        .iter()
+        .find(|p| p.image_b == "image0006.png")
+        .unwrap();
+    assert!(!bad.used);
+    assert!(
+        bad.note.as_deref().unwrap().contains("too few matches"),
+        "{bad:?}"
+    );
+    assert_eq!(s.unregistered_images.len(), 1);
+    assert_eq!(s.unregistered_images[0].image, "image0006.png");
+    assert!(
+        s.unregistered_images[0]
+            .reason
+            .contains("triangulated points"),
+        "{:?}",
+        s.unregistered_images
+    );
+    assert!(s.num_points > 100);
 }
