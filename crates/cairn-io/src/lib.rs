@@ -4,6 +4,7 @@
 //!   COLMAP (numbers in text as C's `%.17g`, which round-trips every `f64`). COLMAP ≥ 3.12's extra
 //!   `rigs`/`frames` files are ignored.
 //! - [`course`]: the course's match files (`matchingI.txt`) and `calibration.txt`.
+//! - [`nerf_data`]: posed images for radiance fields (Blender `transforms_*.json`, LLFF, COLMAP + images).
 //! - [`ply`]: PLY point clouds, binary little-endian and ASCII, with xyz, optional rgb and normals.
 //!
 //! Readers validate everything they read and name the file and the line (text) or byte offset (binary)
@@ -15,6 +16,7 @@ pub mod bal;
 pub mod colmap;
 pub mod course;
 mod error;
+pub mod nerf_data;
 mod numfmt;
 pub mod ply;
 

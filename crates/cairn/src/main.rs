@@ -3,6 +3,7 @@
 mod ba;
 mod demo;
 mod model;
+mod nerf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -30,6 +31,11 @@ enum Command {
         #[command(subcommand)]
         command: model::ModelCommand,
     },
+    /// Radiance fields: train, render, orbit.
+    Nerf {
+        #[command(subcommand)]
+        command: nerf::NerfCommand,
+    },
     /// The first thing to run: a seeded synthetic scene, written as a COLMAP model and a PLY cloud.
     Demo(demo::DemoArgs),
 }
@@ -41,6 +47,7 @@ fn main() {
         Command::Ba(args) => ba::run(args),
         Command::Model { command } => model::run(command),
         Command::Demo(args) => demo::run(args),
+        Command::Nerf { command } => nerf::run(command),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

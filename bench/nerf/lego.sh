@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Vanilla NeRF on lego at 100x100 (downscale 8), course preset, on this machine's cores:
+# trains for a wall-clock budget, keeping a checkpoint snapshot every few minutes, then renders the test
+# views for each snapshot (PSNR/SSIM versus training time) and writes an orbit GIF of the final model.
+#
+#   bench/nerf/lego.sh [OUT] [BUDGET_MIN] [SNAPSHOT_MIN]
+# Environment: CAIRN_DATA (dataset root, default ../shared/data), EVAL_EVERY (render every N-th test view
+# for intermediate snapshots; the final one is always rendered on all 25).
+set -euo pipefail
+ROOT=$(cd "$(dirname "$0")/../.." && pwd)
+DATA=${CAIRN_DATA:-$ROOT/../shared/data}/nerf-synthetic-lego
+OUT=${1:-/tmp/cairn-lego}
+BUDGET=${2:-30}
+SNAP=${3:-5}
+EVAL_EVERY=${EVAL_EVERY:-5}
+BIN=${CAIRN_BIN:-$ROOT/target/release/cairn}
+[ -x "$BIN" ] || cargo build --release -p cairn --manifest-path "$ROOT/Cargo.toml"
+
+if [ ! -f "$OUT/checkpoint.bin" ] || [ -n "${RESUME:-}" ]; then
+  "$BIN" nerf train --data "$DATA" --downscale 8 --out "$OUT" --steps 1000000 \
+    --n-coarse 32 --n-fine 32 --batch-rays 512 --lr 5e-4 --lr-decay-steps 3000 \
+    --precrop-steps 200 --val-every 150 --ckpt-every 100 --snapshot-every-min "$SNAP" \
+    --time-budget-min "$BUDGET" ${RESUME:+--resume}
+fi
+
+# A transforms file with every EVAL_EVERY-th of the test views that have images.
+python3 - "$DATA" "$OUT" "$EVAL_EVERY" <<'PY'
+import json, os, sys
+data, out, every = sys.argv[1], sys.argv[2], int(sys.argv[3])
+t = json.load(open(os.path.join(data, "transforms_test.json")))
+have = [f for f in t["frames"] if os.path.exists(os.path.join(data, f["file_path"].lstrip("./") + ".png"))]
+for f in have:
+    f["file_path"] = os.path.join(data, f["file_path"].lstrip("./"))
+json.dump(dict(t, frames=have), open(os.path.join(out, "test_all.json"), "w"))
+json.dump(dict(t, frames=have[::every]), open(os.path.join(out, "test_subset.json"), "w"))
+PY
+
+echo "checkpoint,step,train_s,views,mean_psnr,mean_ssim"
+for ck in "$OUT"/snapshots/*.bin "$OUT/checkpoint.bin"; do
+  [ -f "$ck" ] || continue
+  name=$(basename "$ck" .bin)
+  cams="$OUT/test_subset.json"
+  [ "$ck" = "$OUT/checkpoint.bin" ] && cams="$OUT/test_all.json"
+  dest="$OUT/eval/$name"
+  [ -f "$dest/metrics.json" ] || "$BIN" nerf render --checkpoint "$ck" --cameras "$cams" --out "$dest" >/dev/null
+  python3 -c "import json,sys; m=json.load(open(sys.argv[1])); print(f\"$name,{m['checkpoint_step']},{m['checkpoint_seconds']:.0f},{len(m['frames'])},{m['mean_psnr']:.2f},{m['mean_ssim']:.4f}\")" "$dest/metrics.json"
+done
+[ -f "$OUT/orbit.gif" ] || "$BIN" nerf orbit --checkpoint "$OUT/checkpoint.bin" --out "$OUT/orbit.gif" --frames 40 --size 100

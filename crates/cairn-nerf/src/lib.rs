@@ -1,0 +1,32 @@
+//! # cairn-nerf: neural radiance fields on the CPU
+//!
+//! The pieces, each usable alone: [`rays`] (pixel-centre rays through any Cairn camera model),
+//! [`encoding`] (frequency positional encoding), [`mlp`] (networks with hand-written forward/backward on
+//! column-major `f32` batches, products on faer's GEMM), [`field`] (the [`Field`] trait and the vanilla
+//! field with the course's and the paper's presets), [`sampler`] (stratified and hierarchical),
+//! [`render`] (volume rendering and its gradient), [`adam`] (the optimiser, its state apart from the
+//! parameters), [`model`] (coarse + fine model and the [`Engine`]: one worker per core, one batch share
+//! each), [`checkpoint`] and [`metrics`].
+//!
+//! Conventions are Cairn's (`cairn-core`): poses `cam_from_world`, camera x right / y down / z forward,
+//! pixel centres at `i + 0.5`. Images are row-major RGB `f32` in `[0, 1]`. Every random choice is seeded.
+
+pub mod adam;
+pub mod checkpoint;
+pub mod encoding;
+mod error;
+pub mod field;
+pub mod metrics;
+pub mod mlp;
+pub mod model;
+pub mod rays;
+pub mod render;
+pub mod sampler;
+
+pub use adam::{AdamConfig, AdamState};
+pub use checkpoint::Checkpoint;
+pub use error::NerfError;
+pub use field::{Field, MlpPreset, VanillaConfig, VanillaField};
+pub use model::{Engine, NerfConfig, NerfModel, StepStats};
+pub use rays::{Rays, camera_rays, look_at};
+pub use render::RayOutput;

@@ -1,0 +1,135 @@
+//! End to end on a procedural scene: a sphere coloured by its normal, seen by a ring of small cameras
+//! over a white background, trained for a few hundred steps; PSNR on a view between the training ones.
+
+use std::time::Instant;
+
+use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
+use cairn_nerf::{
+    Engine, NerfConfig, NerfModel, Rays, VanillaConfig, camera_rays, look_at, metrics,
+};
+
+const RADIUS: f32 = 0.7;
+const SIZE: u64 = 24;
+
+/// The exact image: the first hit of each pixel-centre ray on the sphere, coloured `0.5 + 0.4 n`.
+fn render_truth(rays: &Rays) -> Vec<f32> {
+    let mut out = Vec::with_capacity(3 * rays.len());
+    for (o, d) in rays.origins.iter().zip(&rays.dirs) {
+        let b = o[0] * d[0] + o[1] * d[1] + o[2] * d[2];
+        let c = o[0] * o[0] + o[1] * o[1] + o[2] * o[2] - RADIUS * RADIUS;
+        let disc = b * b - c;
+        if disc > 0.0 {
+            let t = -b - disc.sqrt();
+            for k in 0..3 {
+                out.push(0.5 + 0.4 * (o[k] + t * d[k]) / RADIUS);
+            }
+        } else {
+            out.extend_from_slice(&[1.0, 1.0, 1.0]);
+        }
+    }
+    out
+}
+
+fn view(az_deg: f64, el_deg: f64) -> (Camera, Rigid3) {
+    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
+    let c = 3.0 * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+    let pose = look_at(&c, &Vector3::zeros(), &Vector3::z()).unwrap();
+    let f = 30.0;
+    let cam = Camera::new(
+        CameraId(1),
+        CameraModel::Pinhole,
+        SIZE,
+        SIZE,
+        vec![f, f, SIZE as f64 / 2.0, SIZE as f64 / 2.0],
+    )
+    .unwrap();
+    (cam, pose)
+}
+
+fn config() -> NerfConfig {
+    let mut cfg = NerfConfig {
+        field: VanillaConfig {
+            width: 32,
+            pos_bands: 4,
+            dir_bands: 2,
+            ..VanillaConfig::default()
+        },
+        n_coarse: 16,
+        n_fine: 16,
+        near: 1.0,
+        far: 5.0,
+        scene_bound: Some(1.0),
+        batch_rays: 128,
+        chunk_rays: 64,
+        seed: 7,
+        ..NerfConfig::default()
+    };
+    cfg.adam.lr = 3e-3;
+    cfg.adam.decay_steps = 1000;
+    cfg
+}
+
+#[test]
+fn procedural_sphere_trains_to_psnr_threshold() {
+    let cfg = config();
+    let mut rays = Rays::default();
+    for k in 0..16 {
+        let (cam, pose) = view(k as f64 * 22.5, if k % 2 == 0 { 20.0 } else { -15.0 });
+        camera_rays(&cam, &pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
+    }
+    let truth = render_truth(&rays);
+    let colors: Vec<[f32; 3]> = truth.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    // Rays that miss the box are pure background; train on the others, as the CLI does.
+    let keep: Vec<u32> = (0..rays.len() as u32)
+        .filter(|&i| rays.near[i as usize] < rays.far[i as usize])
+        .collect();
+    let (cam, pose) = view(33.0, 5.0);
+    let mut test_rays = Rays::default();
+    camera_rays(
+        &cam,
+        &pose,
+        cfg.near,
+        cfg.far,
+        cfg.scene_bound,
+        &mut test_rays,
+    );
+    let test_truth = render_truth(&test_rays);
+    // The best constant image, the floor any learning must clear.
+    let mean: Vec<f32> = (0..3)
+        .map(|c| test_truth.iter().skip(c).step_by(3).sum::<f32>() / (SIZE * SIZE) as f32)
+        .collect();
+    let constant: Vec<f32> = (0..test_truth.len()).map(|i| mean[i % 3]).collect();
+    let floor = metrics::psnr(&constant, &test_truth);
+
+    let model = NerfModel::vanilla(cfg).unwrap();
+    let mut engine = Engine::new(model, 2);
+    let t0 = Instant::now();
+    for _ in 0..300 {
+        engine.train_step(&rays, &colors, Some(&keep));
+    }
+    let img: Vec<f32> = engine
+        .render(&test_rays)
+        .iter()
+        .flat_map(|o| o.rgb)
+        .collect();
+    let psnr = metrics::psnr(&img, &test_truth);
+    eprintln!(
+        "constant image {floor:.2} dB, trained {psnr:.2} dB after {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(
+        psnr > 24.0,
+        "PSNR {psnr:.2} dB (constant image: {floor:.2} dB)"
+    );
+
+    // Same seed, same thread count: the same parameters.
+    let mut again = Engine::new(NerfModel::vanilla(config()).unwrap(), 2);
+    for _ in 0..3 {
+        again.train_step(&rays, &colors, Some(&keep));
+    }
+    let mut third = Engine::new(NerfModel::vanilla(config()).unwrap(), 2);
+    for _ in 0..3 {
+        third.train_step(&rays, &colors, Some(&keep));
+    }
+    assert_eq!(again.model.params, third.model.params);
+}

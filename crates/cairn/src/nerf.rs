@@ -1,0 +1,629 @@
+//! `cairn nerf train|render|orbit`: radiance fields from posed images.
+//!
+//! `train` writes into `OUT`: `config.json`, `checkpoint.bin` (atomically, every `--ckpt-every` steps and at
+//! the end), `val/step_N.png` (one held-out view every `--val-every` steps), `progress.csv` (step, seconds,
+//! loss, batch PSNR, validation PSNR) and `snapshots/` (a copy of the checkpoint every `--snapshot-every-min`
+//! minutes, for PSNR-versus-time curves).
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
+use cairn_io::nerf_data::{self, ImagePolicy, LoadOptions, PosedImage, PosedImages};
+use cairn_io::write_atomic;
+use cairn_nerf::{
+    Checkpoint, Engine, MlpPreset, NerfConfig, NerfModel, Rays, VanillaField, camera_rays, look_at,
+    metrics,
+};
+use clap::{Args, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+#[derive(Subcommand)]
+pub enum NerfCommand {
+    /// Train a radiance field on posed images.
+    Train(TrainArgs),
+    /// Render the cameras of a transforms file; with their images, also PSNR/SSIM in metrics.json.
+    Render(RenderArgs),
+    /// Write a GIF of a circle of novel views around the scene.
+    Orbit(OrbitArgs),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    Blender,
+    Colmap,
+    Llff,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    Course,
+    Paper,
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Dataset folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// Dataset format; found from the folder's files when omitted.
+    #[arg(long, value_enum)]
+    format: Option<Format>,
+    /// The field (only `vanilla` so far).
+    #[arg(long, default_value = "vanilla")]
+    model: String,
+    #[arg(long, value_enum, default_value_t = Preset::Course)]
+    preset: Preset,
+    /// Integer downscale of the images.
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
+    /// Steps to train (the last step count, when resuming).
+    #[arg(long, default_value_t = 200_000)]
+    steps: u64,
+    /// Stop cleanly after this many minutes of training (the final checkpoint is written).
+    #[arg(long)]
+    time_budget_min: Option<f64>,
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue from OUT/checkpoint.bin.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, default_value_t = 1024)]
+    batch_rays: usize,
+    #[arg(long, default_value_t = 64)]
+    n_coarse: usize,
+    #[arg(long, default_value_t = 128)]
+    n_fine: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    lr: f32,
+    /// Steps over which the learning rate falls tenfold.
+    #[arg(long, default_value_t = 250_000)]
+    lr_decay_steps: u64,
+    /// Near and far distances (default: from the data).
+    #[arg(long)]
+    near: Option<f64>,
+    #[arg(long)]
+    far: Option<f64>,
+    /// Render a validation view every N steps (0: never).
+    #[arg(long, default_value_t = 1000)]
+    val_every: u64,
+    /// Write the checkpoint every N steps.
+    #[arg(long, default_value_t = 500)]
+    ckpt_every: u64,
+    /// For the first N steps draw rays only from the central half of each image (the NeRF code's
+    /// `precrop` for Blender scenes: it keeps the early steps on the object, not on the white border).
+    #[arg(long, default_value_t = 0)]
+    precrop_steps: u64,
+    /// Keep a copy of the checkpoint every M minutes in OUT/snapshots (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    snapshot_every_min: f64,
+    /// LLFF/COLMAP: hold out every N-th image for validation (Blender uses its val split).
+    #[arg(long, default_value_t = 8)]
+    holdout_every: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Args)]
+pub struct RenderArgs {
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// A Blender-style transforms file.
+    #[arg(long)]
+    cameras: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    /// Downscale of the cameras (default: the training one).
+    #[arg(long)]
+    downscale: Option<u32>,
+    /// Only the frames whose image exists.
+    #[arg(long)]
+    with_images_only: bool,
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Args)]
+pub struct OrbitArgs {
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The GIF to write.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 40)]
+    frames: usize,
+    /// Image width and height in pixels.
+    #[arg(long, default_value_t = 100)]
+    size: u32,
+    /// Horizontal field of view.
+    #[arg(long, default_value_t = 39.6)]
+    fov_deg: f64,
+    /// Distance of the cameras from the origin.
+    #[arg(long, default_value_t = 4.0)]
+    radius: f64,
+    /// Height of the circle above the horizon (world +z up).
+    #[arg(long, default_value_t = 30.0)]
+    elevation_deg: f64,
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+pub fn run(cmd: NerfCommand) -> Result<()> {
+    match cmd {
+        NerfCommand::Train(a) => train(a),
+        NerfCommand::Render(a) => render(a),
+        NerfCommand::Orbit(a) => orbit(a),
+    }
+}
+
+fn threads(t: Option<usize>) -> usize {
+    t.unwrap_or_else(rayon::current_num_threads).max(1)
+}
+
+fn detect_format(dir: &Path) -> Result<Format> {
+    if dir.join("transforms_train.json").is_file() {
+        Ok(Format::Blender)
+    } else if dir.join("poses_bounds.npy").is_file() {
+        Ok(Format::Llff)
+    } else if dir.join("sparse").is_dir()
+        || dir.join("cameras.bin").is_file()
+        || dir.join("cameras.txt").is_file()
+    {
+        Ok(Format::Colmap)
+    } else {
+        bail!(
+            "{}: cannot tell the dataset format (no transforms_train.json, poses_bounds.npy or sparse/); pass --format",
+            dir.display()
+        )
+    }
+}
+
+/// Train and validation images.
+fn load(args: &TrainArgs) -> Result<(PosedImages, Vec<PosedImage>)> {
+    let format = match args.format {
+        Some(f) => f,
+        None => detect_format(&args.data)?,
+    };
+    let opts = LoadOptions {
+        downscale: args.downscale,
+        near: args.near,
+        far: args.far,
+        ..LoadOptions::default()
+    };
+    Ok(match format {
+        Format::Blender => {
+            let train = nerf_data::read_blender(&args.data, "train", &opts)?;
+            let val_opts = LoadOptions {
+                images: ImagePolicy::IfPresent,
+                default_size: None,
+                ..opts.clone()
+            };
+            // The val split's images may be absent (the shared lego keeps none): fall back to test.
+            let mut val: Vec<PosedImage> = ["val", "test"]
+                .iter()
+                .filter_map(|s| nerf_data::read_blender(&args.data, s, &val_opts).ok())
+                .flat_map(|d| d.images)
+                .filter(|im| im.rgb.is_some())
+                .collect();
+            val.truncate(1);
+            (train, val)
+        }
+        Format::Llff | Format::Colmap => {
+            let mut all = if format == Format::Llff {
+                nerf_data::read_llff(&args.data, &opts)?
+            } else {
+                nerf_data::read_colmap(&args.data, &opts)?
+            };
+            let every = args.holdout_every.max(1);
+            let mut val = Vec::new();
+            let mut train = Vec::new();
+            for (i, im) in all.images.drain(..).enumerate() {
+                if every > 1 && i % every == 0 {
+                    val.push(im);
+                } else {
+                    train.push(im);
+                }
+            }
+            all.images = train;
+            (all, val)
+        }
+    })
+}
+
+fn config_from(args: &TrainArgs, data: &PosedImages) -> NerfConfig {
+    let mut c = NerfConfig {
+        model: args.model.clone(),
+        n_coarse: args.n_coarse,
+        n_fine: args.n_fine,
+        near: data.near as f32,
+        far: data.far as f32,
+        scene_bound: data.scene_bound.map(|b| b as f32),
+        background: data.background,
+        batch_rays: args.batch_rays,
+        seed: args.seed,
+        downscale: args.downscale,
+        ..NerfConfig::default()
+    };
+    c.field.preset = match args.preset {
+        Preset::Course => MlpPreset::Course,
+        Preset::Paper => MlpPreset::Paper,
+    };
+    c.adam.lr = args.lr;
+    c.adam.decay_steps = args.lr_decay_steps;
+    c
+}
+
+fn image_rays(cfg: &NerfConfig, im: &PosedImage) -> Rays {
+    let mut rays = Rays::default();
+    camera_rays(
+        &im.camera,
+        &im.cam_from_world,
+        cfg.near,
+        cfg.far,
+        cfg.scene_bound,
+        &mut rays,
+    );
+    rays
+}
+
+fn read_checkpoint(path: &Path) -> Result<Checkpoint> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    Checkpoint::from_bytes(&bytes).with_context(|| format!("{}", path.display()))
+}
+
+fn write_checkpoint(path: &Path, engine: &Engine<VanillaField>, elapsed_s: f64) -> Result<()> {
+    let ck = Checkpoint {
+        config: engine.model.config.clone(),
+        params: engine.model.params.clone(),
+        adam: engine.adam.clone(),
+        elapsed_s,
+    };
+    let bytes = ck.to_bytes()?;
+    write_atomic(path, |w| {
+        w.write_all(&bytes).map_err(|e| cairn_io::IoError::Invalid {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    })
+    .with_context(|| format!("writing {}", path.display()))
+}
+
+fn to_png(path: &Path, rgb: &[f32], w: u32, h: u32) -> Result<()> {
+    let bytes: Vec<u8> = rgb
+        .iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
+        .collect();
+    let img = image::RgbImage::from_raw(w, h, bytes).context("image buffer size")?;
+    img.save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn render_camera(engine: &mut Engine<VanillaField>, camera: &Camera, pose: &Rigid3) -> Vec<f32> {
+    let cfg = engine.model.config.clone();
+    let mut rays = Rays::default();
+    camera_rays(camera, pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
+    engine.render(&rays).iter().flat_map(|o| o.rgb).collect()
+}
+
+fn train(args: TrainArgs) -> Result<()> {
+    let t_load = Instant::now();
+    let (data, val) = load(&args)?;
+    let mut cfg = config_from(&args, &data);
+    std::fs::create_dir_all(args.out.join("val"))
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let ckpt_path = args.out.join("checkpoint.bin");
+    let mut elapsed0 = 0.0;
+    let mut resumed: Option<Checkpoint> = None;
+    if args.resume && ckpt_path.is_file() {
+        let ck = read_checkpoint(&ckpt_path)?;
+        let probe = NerfModel::vanilla(cfg.clone())?;
+        ck.check_compatible(&cfg, probe.num_params())
+            .with_context(|| format!("{}", ckpt_path.display()))?;
+        // The stored settings (seed, near/far, learning rate) win, so the run continues as it started.
+        cfg = ck.config.clone();
+        elapsed0 = ck.elapsed_s;
+        resumed = Some(ck);
+    }
+    let model = NerfModel::vanilla(cfg.clone())?;
+    let mut engine = Engine::new(model, threads(args.threads));
+    if let Some(ck) = resumed {
+        engine.model.params = ck.params;
+        engine.adam = ck.adam;
+        eprintln!(
+            "resumed from {} at step {} ({:.0} s trained)",
+            ckpt_path.display(),
+            engine.step(),
+            elapsed0
+        );
+    }
+    let cfg_json = serde_json::to_string_pretty(&cfg)?;
+    std::fs::write(args.out.join("config.json"), cfg_json)?;
+    // All training rays that cross the scene, with their colours.
+    let mut rays = Rays::default();
+    let mut colors = Vec::new();
+    let mut central: Vec<u32> = Vec::new();
+    for im in &data.images {
+        let r = image_rays(&cfg, im);
+        let rgb = im.rgb.as_deref().context("training image without pixels")?;
+        let (w, h) = (im.camera.width as usize, im.camera.height as usize);
+        for i in 0..r.len() {
+            if r.near[i] < r.far[i] {
+                let (x, y) = (i % w, i / w);
+                if x >= w / 4 && x < w - w / 4 && y >= h / 4 && y < h - h / 4 {
+                    central.push(rays.len() as u32);
+                }
+                rays.origins.push(r.origins[i]);
+                rays.dirs.push(r.dirs[i]);
+                rays.near.push(r.near[i]);
+                rays.far.push(r.far[i]);
+                colors.push([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]);
+            }
+        }
+    }
+    if rays.is_empty() {
+        bail!("no training ray crosses the scene");
+    }
+    eprintln!(
+        "{} training images, {} rays, {} parameters, {} samples per ray, {} threads; loaded in {:.1} s",
+        data.images.len(),
+        rays.len(),
+        engine.model.num_params(),
+        engine.model.samples_per_ray(),
+        threads(args.threads),
+        t_load.elapsed().as_secs_f64()
+    );
+    let progress_path = args.out.join("progress.csv");
+    let new_file = !progress_path.is_file() || !args.resume;
+    let mut progress = std::fs::OpenOptions::new()
+        .create(true)
+        .append(!new_file)
+        .write(true)
+        .truncate(new_file)
+        .open(&progress_path)?;
+    if new_file {
+        writeln!(progress, "step,seconds,loss,batch_psnr,val_psnr")?;
+    }
+    if args.snapshot_every_min > 0.0 {
+        std::fs::create_dir_all(args.out.join("snapshots"))?;
+    }
+    let bar = ProgressBar::new(args.steps);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed_precise} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position(engine.step());
+    let start = Instant::now();
+    let budget_s = args.time_budget_min.map(|m| m * 60.0);
+    let mut next_snapshot = if args.snapshot_every_min > 0.0 {
+        ((elapsed0 / (args.snapshot_every_min * 60.0)).floor() + 1.0)
+            * args.snapshot_every_min
+            * 60.0
+    } else {
+        f64::INFINITY
+    };
+    let (mut ema_loss, mut ema_psnr) = (f64::NAN, f64::NAN);
+    let mut window_samples = 0u64;
+    let mut window_start = Instant::now();
+    let mut samples_per_s = 0.0;
+    while engine.step() < args.steps {
+        let elapsed = elapsed0 + start.elapsed().as_secs_f64();
+        if budget_s.is_some_and(|b| elapsed >= b) {
+            bar.println(format!(
+                "time budget reached after {:.1} min",
+                elapsed / 60.0
+            ));
+            break;
+        }
+        let pool =
+            (engine.step() < args.precrop_steps && !central.is_empty()).then_some(&central[..]);
+        let st = engine.train_step(&rays, &colors, pool);
+        let step = engine.step();
+        ema_loss = if ema_loss.is_nan() {
+            st.loss
+        } else {
+            0.95 * ema_loss + 0.05 * st.loss
+        };
+        ema_psnr = if ema_psnr.is_nan() {
+            st.psnr
+        } else {
+            0.95 * ema_psnr + 0.05 * st.psnr
+        };
+        window_samples += st.samples;
+        let ws = window_start.elapsed().as_secs_f64();
+        if ws > 2.0 {
+            samples_per_s = window_samples as f64 / ws;
+            window_samples = 0;
+            window_start = Instant::now();
+        }
+        bar.set_position(step);
+        bar.set_message(format!(
+            "loss {ema_loss:.5} psnr {ema_psnr:.2} dB {:.0} samples/s",
+            samples_per_s
+        ));
+        let mut val_psnr = String::new();
+        if args.val_every > 0
+            && step % args.val_every == 0
+            && let Some(v) = val.first()
+        {
+            let img = render_camera(&mut engine, &v.camera, &v.cam_from_world);
+            if let Some(gt) = &v.rgb {
+                let p = metrics::psnr(&img, gt);
+                val_psnr = format!("{p:.3}");
+                bar.println(format!("step {step}: validation {} PSNR {p:.2} dB", v.name));
+            }
+            to_png(
+                &args.out.join("val").join(format!("step_{step:06}.png")),
+                &img,
+                v.camera.width as u32,
+                v.camera.height as u32,
+            )?;
+        }
+        let elapsed = elapsed0 + start.elapsed().as_secs_f64();
+        if step % 50 == 0 || !val_psnr.is_empty() {
+            writeln!(
+                progress,
+                "{step},{elapsed:.2},{:.6},{:.3},{val_psnr}",
+                st.loss, st.psnr
+            )?;
+        }
+        if step % args.ckpt_every.max(1) == 0 {
+            write_checkpoint(&ckpt_path, &engine, elapsed)?;
+        }
+        if elapsed >= next_snapshot {
+            let snap = args
+                .out
+                .join("snapshots")
+                .join(format!("step_{step:06}_{:04.0}s.bin", elapsed));
+            write_checkpoint(&snap, &engine, elapsed)?;
+            next_snapshot += args.snapshot_every_min * 60.0;
+        }
+    }
+    let elapsed = elapsed0 + start.elapsed().as_secs_f64();
+    write_checkpoint(&ckpt_path, &engine, elapsed)?;
+    bar.finish();
+    eprintln!(
+        "step {}, {:.1} min trained; checkpoint {}",
+        engine.step(),
+        elapsed / 60.0,
+        ckpt_path.display()
+    );
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct FrameMetrics {
+    name: String,
+    psnr: f64,
+    ssim: f64,
+}
+
+#[derive(Serialize)]
+struct Metrics {
+    frames: Vec<FrameMetrics>,
+    mean_psnr: f64,
+    mean_ssim: f64,
+    checkpoint_step: u64,
+    checkpoint_seconds: f64,
+    render_seconds: f64,
+}
+
+fn engine_from(path: &Path, threads_opt: Option<usize>) -> Result<(Engine<VanillaField>, f64)> {
+    let ck = read_checkpoint(path)?;
+    let model =
+        NerfModel::vanilla(ck.config.clone()).with_context(|| format!("{}", path.display()))?;
+    ck.check_compatible(&model.config, model.num_params())
+        .with_context(|| format!("{}", path.display()))?;
+    let mut engine = Engine::new(model, threads(threads_opt));
+    engine.model.params = ck.params;
+    engine.adam = ck.adam;
+    Ok((engine, ck.elapsed_s))
+}
+
+fn render(args: RenderArgs) -> Result<()> {
+    let (mut engine, trained_s) = engine_from(&args.checkpoint, args.threads)?;
+    let cfg = engine.model.config.clone();
+    let opts = LoadOptions {
+        downscale: args.downscale.unwrap_or(cfg.downscale),
+        images: ImagePolicy::IfPresent,
+        background: cfg.background,
+        default_size: None,
+        ..LoadOptions::default()
+    };
+    let mut cams = nerf_data::read_blender_transforms(&args.cameras, &opts)?;
+    if args.with_images_only {
+        cams.images.retain(|im| im.rgb.is_some());
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let t0 = Instant::now();
+    let bar = ProgressBar::new(cams.images.len() as u64);
+    let mut frames = Vec::new();
+    for im in &cams.images {
+        let img = render_camera(&mut engine, &im.camera, &im.cam_from_world);
+        let (w, h) = (im.camera.width as u32, im.camera.height as u32);
+        to_png(&args.out.join(format!("{}.png", im.name)), &img, w, h)?;
+        if let Some(gt) = &im.rgb {
+            frames.push(FrameMetrics {
+                name: im.name.clone(),
+                psnr: metrics::psnr(&img, gt),
+                ssim: metrics::ssim(&img, gt, w as usize, h as usize),
+            });
+        }
+        bar.inc(1);
+    }
+    bar.finish();
+    let render_seconds = t0.elapsed().as_secs_f64();
+    if !frames.is_empty() {
+        let n = frames.len() as f64;
+        let m = Metrics {
+            mean_psnr: frames.iter().map(|f| f.psnr).sum::<f64>() / n,
+            mean_ssim: frames.iter().map(|f| f.ssim).sum::<f64>() / n,
+            frames,
+            checkpoint_step: engine.step(),
+            checkpoint_seconds: trained_s,
+            render_seconds,
+        };
+        let path = args.out.join("metrics.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&m)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "{} frames: mean PSNR {:.2} dB, mean SSIM {:.4} ({:.1} s)",
+            m.frames.len(),
+            m.mean_psnr,
+            m.mean_ssim,
+            render_seconds
+        );
+    } else {
+        println!(
+            "{} frames rendered in {:.1} s (no images to compare)",
+            cams.images.len(),
+            render_seconds
+        );
+    }
+    Ok(())
+}
+
+fn orbit(args: OrbitArgs) -> Result<()> {
+    let (mut engine, _) = engine_from(&args.checkpoint, args.threads)?;
+    let s = args.size.max(1);
+    let f = 0.5 * s as f64 / (0.5 * args.fov_deg.to_radians()).tan();
+    let camera = Camera::new(
+        CameraId(1),
+        CameraModel::Pinhole,
+        s as u64,
+        s as u64,
+        vec![f, f, 0.5 * s as f64, 0.5 * s as f64],
+    )?;
+    let file =
+        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut enc = gif::Encoder::new(std::io::BufWriter::new(file), s as u16, s as u16, &[])
+        .context("GIF encoder")?;
+    enc.set_repeat(gif::Repeat::Infinite)?;
+    let el = args.elevation_deg.to_radians();
+    let bar = ProgressBar::new(args.frames as u64);
+    for k in 0..args.frames {
+        let az = 2.0 * std::f64::consts::PI * k as f64 / args.frames as f64;
+        let c = args.radius * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+        let pose = look_at(&c, &Vector3::zeros(), &Vector3::z())
+            .context("orbit camera looks along the up axis")?;
+        let img = render_camera(&mut engine, &camera, &pose);
+        let bytes: Vec<u8> = img
+            .iter()
+            .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
+            .collect();
+        let mut frame = gif::Frame::from_rgb_speed(s as u16, s as u16, &bytes, 10);
+        frame.delay = 8;
+        enc.write_frame(&frame)?;
+        bar.inc(1);
+    }
+    bar.finish();
+    println!("wrote {} ({} frames)", args.out.display(), args.frames);
+    Ok(())
+}
