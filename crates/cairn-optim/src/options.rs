@@ -90,7 +90,7 @@ pub struct SolverOptions {
     pub loss: Loss,
     /// Worker threads; 0 uses rayon's default (one per core). The result does not depend on it.
     pub num_threads: usize,
-    /// Conjugate gradients stop at this residual relative to the right-hand side. Default 1e-3: an inexact step is enough for Levenberg-Marquardt, which checks each step against the cost anyway.
+    /// Conjugate gradients stop at this residual relative to the right-hand side. Default 1e-2: an inexact step is enough for Levenberg-Marquardt, which checks each step against the cost anyway.
     pub pcg_relative_tolerance: f64,
     /// Most conjugate-gradient iterations per step. Default 500.
     pub pcg_max_iterations: usize,
@@ -110,7 +110,7 @@ impl Default for SolverOptions {
             linear_solver: LinearSolverType::Auto,
             loss: Loss::Trivial,
             num_threads: 0,
-            pcg_relative_tolerance: 1e-3,
+            pcg_relative_tolerance: 1e-2,
             pcg_max_iterations: 500,
         }
     }
