@@ -2,12 +2,16 @@
 //! neighbours passing the ratio test that lie within 3 px of the ground-truth homography.
 //!
 //! `cargo run -p cairn-features --release --example oxford [-- DATA_DIR [SEQ ...]]`
+//!
+//! With `CAIRN_DUMP=DIR`, also writes each image's keypoints (`SEQ_imgN.kp`, float32 x, y in COLMAP's
+//! pixel convention), descriptors (`SEQ_imgN.desc`, uint8 x 128) and extraction time (`SEQ_imgN.ms`) for
+//! `bench/features/compare.py`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cairn_features::{
-    DescriptorMatrix, MatchOptions, SiftOptions, extract_sift_file, match_descriptors,
+    DescriptorMatrix, MatchOptions, SiftOptions, extract_sift, load_gray, match_descriptors,
 };
 
 fn read_h(path: &Path) -> [f64; 9] {
@@ -47,9 +51,24 @@ fn main() {
         let mut feats = Vec::new();
         let mut times = Vec::new();
         for i in 1..=6 {
+            // Decoding is timed apart: the comparison is of SIFT itself.
+            let img = load_gray(&dir.join(format!("img{i}.{ext}"))).expect("image");
             let t = Instant::now();
-            let f = extract_sift_file(&dir.join(format!("img{i}.{ext}")), &sift).expect("sift");
-            times.push(t.elapsed().as_secs_f64() * 1e3);
+            let f = extract_sift(&img, &sift).expect("sift");
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            times.push(ms);
+            if let Some(out) = std::env::var_os("CAIRN_DUMP").map(PathBuf::from) {
+                let kp: Vec<u8> = f
+                    .keypoints
+                    .iter()
+                    .flat_map(|k| [k.x.to_le_bytes(), k.y.to_le_bytes()].concat())
+                    .collect();
+                std::fs::write(out.join(format!("{seq}_img{i}.kp")), kp).expect("dump");
+                std::fs::write(out.join(format!("{seq}_img{i}.desc")), &f.descriptors)
+                    .expect("dump");
+                std::fs::write(out.join(format!("{seq}_img{i}.ms")), format!("{ms}"))
+                    .expect("dump");
+            }
             feats.push(f);
         }
         let m1 = DescriptorMatrix::from_u8(&feats[0].descriptors).unwrap();

@@ -44,40 +44,7 @@ pub fn gaussian_blur_into(src: &GrayImage, sigma: f32, out: &mut GrayImage) {
         return;
     }
     let k = gaussian_half_kernel(sigma);
-    let r = k.len() - 1;
-    let band = |y0: usize, dst: &mut [f32]| {
-        // One vertical-then-horizontal pass per output row; `col` holds the vertically blurred row with
-        // `r` replicated pixels on each side so the horizontal taps need no bounds logic.
-        let mut col = vec![0.0f32; w + 2 * r];
-        for (dy, out_row) in dst.chunks_exact_mut(w).enumerate() {
-            let y = y0 + dy;
-            let mid = &mut col[r..r + w];
-            let c = src.row(y);
-            for (m, &v) in mid.iter_mut().zip(c) {
-                *m = k[0] * v;
-            }
-            for (i, &ki) in k.iter().enumerate().skip(1) {
-                let up = src.row(y.saturating_sub(i));
-                let down = src.row((y + i).min(h - 1));
-                for ((m, &a), &b) in mid.iter_mut().zip(up).zip(down) {
-                    *m += ki * (a + b);
-                }
-            }
-            let (left, right) = (col[r], col[r + w - 1]);
-            col[..r].fill(left);
-            col[r + w..].fill(right);
-            for (x, o) in out_row.iter_mut().enumerate() {
-                *o = k[0] * col[x + r];
-            }
-            for (i, &ki) in k.iter().enumerate().skip(1) {
-                let a = &col[r - i..r - i + w];
-                let b = &col[r + i..r + i + w];
-                for ((o, &p), &q) in out_row.iter_mut().zip(a).zip(b) {
-                    *o += ki * (p + q);
-                }
-            }
-        }
-    };
+    let band = |y0: usize, dst: &mut [f32]| blur_band_dispatch(src, &k, y0, dst);
     if w * h >= PARALLEL_MIN_PIXELS {
         out.data
             .par_chunks_mut(BAND_ROWS * w)
@@ -86,6 +53,62 @@ pub fn gaussian_blur_into(src: &GrayImage, sigma: f32, out: &mut GrayImage) {
     } else {
         band(0, &mut out.data);
     }
+}
+
+/// One band of output rows: a vertical-then-horizontal pass per row. Inlined into the plain and the AVX2
+/// wrappers below, so the same source runs 8 lanes wide where the CPU allows (no FMA contraction, so both
+/// give identical bits).
+#[inline(always)]
+fn blur_band(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
+    let (w, h) = (src.width, src.height);
+    let r = k.len() - 1;
+    // One vertical-then-horizontal pass per output row; `col` holds the vertically blurred row with
+    // `r` replicated pixels on each side so the horizontal taps need no bounds logic.
+    let mut col = vec![0.0f32; w + 2 * r];
+    for (dy, out_row) in dst.chunks_exact_mut(w).enumerate() {
+        let y = y0 + dy;
+        let mid = &mut col[r..r + w];
+        let c = src.row(y);
+        for (m, &v) in mid.iter_mut().zip(c) {
+            *m = k[0] * v;
+        }
+        for (i, &ki) in k.iter().enumerate().skip(1) {
+            let up = src.row(y.saturating_sub(i));
+            let down = src.row((y + i).min(h - 1));
+            for ((m, &a), &b) in mid.iter_mut().zip(up).zip(down) {
+                *m += ki * (a + b);
+            }
+        }
+        let (left, right) = (col[r], col[r + w - 1]);
+        col[..r].fill(left);
+        col[r + w..].fill(right);
+        for (x, o) in out_row.iter_mut().enumerate() {
+            *o = k[0] * col[x + r];
+        }
+        for (i, &ki) in k.iter().enumerate().skip(1) {
+            let a = &col[r - i..r - i + w];
+            let b = &col[r + i..r + i + w];
+            for ((o, &p), &q) in out_row.iter_mut().zip(a).zip(b) {
+                *o += ki * (p + q);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn blur_band_avx2(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
+    blur_band(src, k, y0, dst)
+}
+
+fn blur_band_dispatch(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { blur_band_avx2(src, k, y0, dst) };
+        return;
+    }
+    blur_band(src, k, y0, dst)
 }
 
 /// One octave of the scale space: `levels` Gaussian images with blur `sigma0 · 2^(s / S)` (in this octave's

@@ -493,30 +493,51 @@ fn gradient_polar(img: &GrayImage) -> Gradient {
     mag.par_chunks_mut(w)
         .zip(ang.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, (mrow, arow))| {
-            let c = img.row(y);
-            let up = img.row(y.saturating_sub(1));
-            let down = img.row((y + 1).min(h - 1));
-            let fy = if y == 0 || y == h - 1 { 1.0 } else { 0.5 };
-            // Interior columns: gx from the row's neighbours, gy from the rows above and below.
-            for x in 1..w - 1 {
-                let gx = 0.5 * (c[x + 1] - c[x - 1]);
-                let gy = fy * (down[x] - up[x]);
-                mrow[x] = (gx * gx + gy * gy).sqrt();
-                arow[x] = fast_atan2_2pi(gy, gx);
-            }
-            for x in [0, w - 1] {
-                let gx = if x == 0 {
-                    c[1] - c[0]
-                } else {
-                    c[w - 1] - c[w - 2]
-                };
-                let gy = fy * (down[x] - up[x]);
-                mrow[x] = (gx * gx + gy * gy).sqrt();
-                arow[x] = fast_atan2_2pi(gy, gx);
-            }
-        });
+        .for_each(|(y, (mrow, arow))| gradient_row_dispatch(img, y, mrow, arow));
     Gradient { mag, ang }
+}
+
+/// One row of [`gradient_polar`]; inlined into the plain and the AVX2 wrappers (same bits from both).
+#[inline(always)]
+fn gradient_row(img: &GrayImage, y: usize, mrow: &mut [f32], arow: &mut [f32]) {
+    let (w, h) = (img.width, img.height);
+    let c = img.row(y);
+    let up = img.row(y.saturating_sub(1));
+    let down = img.row((y + 1).min(h - 1));
+    let fy = if y == 0 || y == h - 1 { 1.0 } else { 0.5 };
+    // Interior columns: gx from the row's neighbours, gy from the rows above and below.
+    for x in 1..w - 1 {
+        let gx = 0.5 * (c[x + 1] - c[x - 1]);
+        let gy = fy * (down[x] - up[x]);
+        mrow[x] = (gx * gx + gy * gy).sqrt();
+        arow[x] = fast_atan2_2pi(gy, gx);
+    }
+    for x in [0, w - 1] {
+        let gx = if x == 0 {
+            c[1] - c[0]
+        } else {
+            c[w - 1] - c[w - 2]
+        };
+        let gy = fy * (down[x] - up[x]);
+        mrow[x] = (gx * gx + gy * gy).sqrt();
+        arow[x] = fast_atan2_2pi(gy, gx);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gradient_row_avx2(img: &GrayImage, y: usize, mrow: &mut [f32], arow: &mut [f32]) {
+    gradient_row(img, y, mrow, arow)
+}
+
+fn gradient_row_dispatch(img: &GrayImage, y: usize, mrow: &mut [f32], arow: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { gradient_row_avx2(img, y, mrow, arow) };
+        return;
+    }
+    gradient_row(img, y, mrow, arow)
 }
 
 /// atan2 in [0, 2π) with a polynomial for the arctangent on [0, 1] (error below 1e-5 rad): several times
