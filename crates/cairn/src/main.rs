@@ -4,6 +4,7 @@ mod ba;
 mod demo;
 mod model;
 mod nerf;
+mod sfm;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -36,6 +37,8 @@ enum Command {
         #[command(subcommand)]
         command: nerf::NerfCommand,
     },
+    /// The course pipeline: calibrated images and precomputed matches to cameras and a sparse cloud.
+    Sfm(sfm::SfmArgs),
     /// The first thing to run: a seeded synthetic scene, written as a COLMAP model and a PLY cloud.
     Demo(demo::DemoArgs),
 }
@@ -47,6 +50,7 @@ fn main() {
         Command::Ba(args) => ba::run(args),
         Command::Model { command } => model::run(command),
         Command::Demo(args) => demo::run(args),
+        Command::Sfm(args) => sfm::run(args),
         Command::Nerf { command } => nerf::run(command),
     };
     if let Err(err) = result {

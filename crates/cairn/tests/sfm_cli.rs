@@ -1,0 +1,90 @@
+//! `cairn sfm` on the course data: the model, the cloud, the summary and every figure are written; a
+//! malformed match file is an error that names its line and writes nothing.
+
+use std::process::{Command, Output};
+
+fn cairn(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cairn"))
+        .args(args)
+        .output()
+        .expect("run cairn")
+}
+
+#[test]
+fn unity_hall_writes_model_summary_and_figures() {
+    let Some(dir) = cairn_testkit::data::dataset("unity-hall") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = cairn(&[
+        &"sfm",
+        &"--matches-dir",
+        &dir,
+        &"--calibration",
+        &dir.join("calibration.txt"),
+        &"--out",
+        &out,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "cameras.bin",
+        "images.bin",
+        "points3D.bin",
+        "cameras.txt",
+        "images.txt",
+        "points3D.txt",
+        "points.ply",
+    ] {
+        assert!(out.join("sparse/0").join(f).is_file(), "{f}");
+    }
+    for f in [
+        "summary.json",
+        "matches_1_2_before.png",
+        "matches_4_5_after.png",
+        "initial_pair_triangulation.png",
+        "model_top_side.png",
+        "reprojection_error_histogram.png",
+    ] {
+        assert!(out.join("report").join(f).is_file(), "{f}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["num_registered_images"], 5);
+    assert!(
+        summary["mean_reprojection_error_after_final_ba_px"]
+            .as_f64()
+            .unwrap()
+            < 1.0
+    );
+    let model = cairn_io::colmap::read_model(&out.join("sparse/0")).unwrap();
+    assert_eq!(model.num_reg_images(), 5);
+}
+
+#[test]
+fn malformed_match_file_names_its_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::write(dir.join("calibration.txt"), "500 0 400\n0 500 300\n0 0 1\n").unwrap();
+    std::fs::write(
+        dir.join("matching1.txt"),
+        "nFeatures: 2\n2 255 0 0 10.0 20.0 2 11.0 21.0\n2 255 0 0 x 20.0 2 11.0 21.0\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = cairn(&[
+        &"sfm",
+        &"--matches-dir",
+        &dir,
+        &"--calibration",
+        &dir.join("calibration.txt"),
+        &"--out",
+        &out,
+        &"--no-figures",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("line 3") || err.contains(":3"), "{err}");
+    assert!(!out.exists());
+}
