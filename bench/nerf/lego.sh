@@ -45,4 +45,4 @@ for ck in "$OUT"/snapshots/*.bin "$OUT/checkpoint.bin"; do
   [ -f "$dest/metrics.json" ] || "$BIN" nerf render --checkpoint "$ck" --cameras "$cams" --out "$dest" >/dev/null
   python3 -c "import json,sys; m=json.load(open(sys.argv[1])); print(f\"$name,{m['checkpoint_step']},{m['checkpoint_seconds']:.0f},{len(m['frames'])},{m['mean_psnr']:.2f},{m['mean_ssim']:.4f}\")" "$dest/metrics.json"
 done
-[ -f "$OUT/orbit.gif" ] || "$BIN" nerf orbit --checkpoint "$OUT/checkpoint.bin" --out "$OUT/orbit.gif" --frames 40 --size 100
+[ -f "$OUT/orbit.gif" ] || "$BIN" nerf orbit --checkpoint "$OUT/checkpoint.bin" --out "$OUT/orbit.gif" --frames 12 --size 80
