@@ -4,7 +4,7 @@
 //! (w, x, y, z) order of files and APIs meets nalgebra's storage, and where angle-axis vectors (the rotation
 //! axis scaled by the angle in radians, as in BAL files and Ceres) are converted.
 
-use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 use crate::CoreError;
 
@@ -65,9 +65,49 @@ pub fn angle_axis_from_quat(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     v * (theta / s)
 }
 
-/// The rotation of an orthonormal matrix (the nearest rotation when it is slightly off).
+/// The rotation of an orthonormal matrix, by Shepperd's method (1978): the quaternion component of
+/// largest magnitude is taken from the diagonal and the others from off-diagonal sums, so it is exact at
+/// every angle, half turns included. A matrix slightly off orthonormal gives the normalised result.
 pub fn quat_from_matrix(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(m))
+    let trace = m[(0, 0)] + m[(1, 1)] + m[(2, 2)];
+    let (w, x, y, z) = if trace >= m[(0, 0)].max(m[(1, 1)]).max(m[(2, 2)]) {
+        let w = 0.5 * (1.0 + trace).max(0.0).sqrt();
+        let k = 0.25 / w;
+        (
+            w,
+            (m[(2, 1)] - m[(1, 2)]) * k,
+            (m[(0, 2)] - m[(2, 0)]) * k,
+            (m[(1, 0)] - m[(0, 1)]) * k,
+        )
+    } else if m[(0, 0)] >= m[(1, 1)] && m[(0, 0)] >= m[(2, 2)] {
+        let x = 0.5 * (1.0 + m[(0, 0)] - m[(1, 1)] - m[(2, 2)]).max(0.0).sqrt();
+        let k = 0.25 / x;
+        (
+            (m[(2, 1)] - m[(1, 2)]) * k,
+            x,
+            (m[(0, 1)] + m[(1, 0)]) * k,
+            (m[(0, 2)] + m[(2, 0)]) * k,
+        )
+    } else if m[(1, 1)] >= m[(2, 2)] {
+        let y = 0.5 * (1.0 - m[(0, 0)] + m[(1, 1)] - m[(2, 2)]).max(0.0).sqrt();
+        let k = 0.25 / y;
+        (
+            (m[(0, 2)] - m[(2, 0)]) * k,
+            (m[(0, 1)] + m[(1, 0)]) * k,
+            y,
+            (m[(1, 2)] + m[(2, 1)]) * k,
+        )
+    } else {
+        let z = 0.5 * (1.0 - m[(0, 0)] - m[(1, 1)] + m[(2, 2)]).max(0.0).sqrt();
+        let k = 0.25 / z;
+        (
+            (m[(1, 0)] - m[(0, 1)]) * k,
+            (m[(0, 2)] + m[(2, 0)]) * k,
+            (m[(1, 2)] + m[(2, 1)]) * k,
+            z,
+        )
+    };
+    UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z))
 }
 
 /// The rotation matrix of a unit quaternion.
@@ -123,6 +163,25 @@ mod tests {
             let aa = Vector3::new(s, -2.0 * s, 0.5 * s);
             let back = angle_axis_from_quat(&quat_from_angle_axis(&aa));
             assert!((back - aa).norm() <= 1e-15 + 1e-12 * aa.norm(), "{s}");
+        }
+    }
+
+    #[test]
+    fn half_turns_from_matrices() {
+        // Half turns about the axes and an oblique axis: the trace is -1 and the angle exactly π.
+        let oblique = Vector3::new(1.0, -2.0, 0.5).normalize();
+        for axis in [Vector3::x(), Vector3::y(), Vector3::z(), oblique, -oblique] {
+            let q = quat_from_angle_axis(&(axis * std::f64::consts::PI));
+            let back = quat_from_matrix(&matrix_from_quat(&q));
+            assert!(back.angle_to(&q) < 1e-12, "{axis:?}");
+        }
+        // And angles just below π, where one off-diagonal branch takes over from another.
+        for angle in [3.0, 3.1, std::f64::consts::PI - 1e-6, 1.0, 0.0, 1e-9] {
+            let q = quat_from_angle_axis(&(oblique * angle));
+            assert!(
+                quat_from_matrix(&matrix_from_quat(&q)).angle_to(&q) < 1e-12,
+                "{angle}"
+            );
         }
     }
 

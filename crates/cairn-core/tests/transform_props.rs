@@ -43,6 +43,26 @@ proptest! {
     }
 
     #[test]
+    fn matrix_round_trip_at_every_angle(axis in vec3(1.0), angle in 0.0..=std::f64::consts::PI) {
+        prop_assume!(axis.norm() > 1e-3);
+        // Half turns included: the angle range is closed at π.
+        let q = quat_from_angle_axis(&(axis.normalize() * angle));
+        let back = quat_from_matrix(&matrix_from_quat(&q));
+        prop_assert!(back.angle_to(&q) < 1e-11, "{angle}: {}", back.angle_to(&q));
+    }
+
+    #[test]
+    fn umeyama_recovers_half_turns(axis in vec3(1.0), pts in proptest::collection::vec(vec3(5.0), 4..20)) {
+        prop_assume!(axis.norm() > 1e-3);
+        let centroid = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        prop_assume!(pts.iter().map(|p| (p - centroid).norm()).fold(0.0, f64::max) > 0.5);
+        let truth = Sim3::new(1.5, quat_from_angle_axis(&(axis.normalize() * std::f64::consts::PI)), Vector3::new(1.0, 2.0, 3.0));
+        let dst: Vec<_> = pts.iter().map(|p| truth.apply(p)).collect();
+        let est = Sim3::umeyama(&pts, &dst).expect("alignment");
+        prop_assert!(est.rotation.angle_to(&truth.rotation) < 1e-8);
+    }
+
+    #[test]
     fn composition_matches_matrices(a in angle_axis(), b in angle_axis(), ta in vec3(5.0), tb in vec3(5.0), p in vec3(5.0)) {
         let x = Rigid3::new(quat_from_angle_axis(&a), ta);
         let y = Rigid3::new(quat_from_angle_axis(&b), tb);
