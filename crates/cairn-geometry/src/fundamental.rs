@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use crate::linalg::null_space9;
 use crate::linalg::{
     Matrix9, Vector9, apply_similarity, det_pencil_cubic, hartley_normalization, matrix_from_rows9,
-    sorted_eigen9, unit_frobenius, with_singular_values,
+    normalized_matches, sorted_eigen9, unit_frobenius, with_singular_values,
 };
 use crate::poly::solve_cubic;
 
@@ -82,16 +82,10 @@ pub fn fundamental_8pt(x1: &[Vector2<f64>], x2: &[Vector2<f64>], models: &mut Ve
     if x1.len() != x2.len() || x1.len() < 8 {
         return;
     }
-    let (Some(t1), Some(t2)) = (
-        hartley_normalization(x1.iter()),
-        hartley_normalization(x2.iter()),
-    ) else {
+    let Some(((t1, t2), matches)) = normalized_matches(x1, x2) else {
         return;
     };
-    let pairs = x1
-        .iter()
-        .zip(x2)
-        .map(|(a, b)| (apply_similarity(&t1, a), apply_similarity(&t2, b), 1.0));
+    let pairs = matches.map(|(a, b)| (a, b, 1.0));
     if let Some(f) = eight_point_from_normal(epipolar_normal_matrix(pairs))
         .and_then(|f| unit_frobenius(t2.transpose() * f * t1))
     {
@@ -109,16 +103,10 @@ pub fn fundamental_7pt(x1: &[Vector2<f64>], x2: &[Vector2<f64>], models: &mut Ve
     if x1.len() != 7 || x2.len() != 7 {
         return;
     }
-    let (Some(t1), Some(t2)) = (
-        hartley_normalization(x1.iter()),
-        hartley_normalization(x2.iter()),
-    ) else {
+    let Some(((t1, t2), matches)) = normalized_matches(x1, x2) else {
         return;
     };
-    let pairs = x1
-        .iter()
-        .zip(x2)
-        .map(|(a, b)| (apply_similarity(&t1, a), apply_similarity(&t2, b), 1.0));
+    let pairs = matches.map(|(a, b)| (a, b, 1.0));
     seven_point_from_normal(epipolar_normal_matrix(pairs), &t1, &t2, models);
 }
 

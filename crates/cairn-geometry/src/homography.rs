@@ -7,7 +7,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::linalg::{
     Matrix9, Vector9, apply_similarity, collinear2, hartley_normalization, matrix_from_rows9,
-    sorted_eigen9, unit_frobenius,
+    normalized_matches, sorted_eigen9, unit_frobenius,
 };
 use crate::ransac::Estimator;
 
@@ -87,16 +87,9 @@ pub fn homography_4pt(x1: &[Vector2<f64>], x2: &[Vector2<f64>], models: &mut Vec
     if x1.len() == 4 && (has_collinear_triple(x1) || has_collinear_triple(x2)) {
         return;
     }
-    let (Some(t1), Some(t2)) = (
-        hartley_normalization(x1.iter()),
-        hartley_normalization(x2.iter()),
-    ) else {
+    let Some(((t1, t2), pairs)) = normalized_matches(x1, x2) else {
         return;
     };
-    let pairs = x1
-        .iter()
-        .zip(x2)
-        .map(|(a, b)| (apply_similarity(&t1, a), apply_similarity(&t2, b)));
     if let Some(h) = dlt_from_normal(dlt_normal_matrix(pairs))
         .and_then(|h| Some(t2.try_inverse()? * h * t1))
         .and_then(Homography::new)

@@ -45,6 +45,30 @@ pub fn apply_similarity(t: &Matrix3<f64>, p: &Vector2<f64>) -> Vector2<f64> {
     Vector2::new(t[(0, 0)] * p.x + t[(0, 2)], t[(1, 1)] * p.y + t[(1, 2)])
 }
 
+/// The Hartley normalisations `(t1, t2)` of the two images' points.
+pub(crate) type NormalizationPair = (Matrix3<f64>, Matrix3<f64>);
+
+/// One match `(x1, x2)` in normalised coordinates.
+pub(crate) type NormalizedMatch = (Vector2<f64>, Vector2<f64>);
+
+/// The Hartley normalisations of each image's points and the matches mapped through them, as the
+/// normalised linear solvers (8-, 7-point F, 4-point H) take them. `None` when either set is degenerate.
+pub(crate) fn normalized_matches<'a>(
+    x1: &'a [Vector2<f64>],
+    x2: &'a [Vector2<f64>],
+) -> Option<(
+    NormalizationPair,
+    impl Iterator<Item = NormalizedMatch> + Clone + 'a,
+)> {
+    let t1 = hartley_normalization(x1.iter())?;
+    let t2 = hartley_normalization(x2.iter())?;
+    let pairs = x1
+        .iter()
+        .zip(x2)
+        .map(move |(a, b)| (apply_similarity(&t1, a), apply_similarity(&t2, b)));
+    Some(((t1, t2), pairs))
+}
+
 /// The eigen-decomposition of a symmetric 9×9 normal matrix `AᵀA`, as (eigenvalues ascending, matching
 /// eigenvectors as columns). The null space of `A` is spanned by the first columns.
 pub fn sorted_eigen9(ata: Matrix9) -> Option<([f64; 9], Matrix9)> {
