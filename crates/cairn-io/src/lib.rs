@@ -3,6 +3,7 @@
 //! - [`colmap`]: COLMAP's `cameras`, `images` and `points3D` files, text and binary, byte-compatible with
 //!   COLMAP (numbers in text as C's `%.17g`, which round-trips every `f64`). COLMAP ≥ 3.12's extra
 //!   `rigs`/`frames` files are ignored.
+//! - [`ground_truth`]: benchmark cameras (Middlebury `*_par.txt`, Strecha `.camera`, a COLMAP model).
 //! - [`course`]: the course's match files (`matchingI.txt`) and `calibration.txt`.
 //! - [`nerf_data`]: posed images for radiance fields (Blender `transforms_*.json`, LLFF, COLMAP + images).
 //! - [`ply`]: PLY point clouds, binary little-endian and ASCII, with xyz, optional rgb and normals.
@@ -16,6 +17,7 @@ pub mod bal;
 pub mod colmap;
 pub mod course;
 mod error;
+pub mod ground_truth;
 pub mod nerf_data;
 mod numfmt;
 pub mod ply;

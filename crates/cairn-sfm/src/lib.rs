@@ -19,7 +19,8 @@
 //! 5. global bundle adjustment when the model grew, and at the end rounds of retriangulation, global
 //!    bundle adjustment and filtering.
 //!
-//! Intrinsics are held constant. Pairs or images that cannot be used are reported in the
+//! Intrinsics are held constant, or refined by global bundle adjustment ([`MapperOptions::refine_intrinsics`]);
+//! [`Mapper::run_models`] builds one model per group of connected images. Pairs or images that cannot be used are reported in the
 //! [`SfmSummary`], never an error: the run returns the model it could build. Every RANSAC seed derives
 //! from [`MapperOptions::seed`], and nothing iterates a hash map where order matters: the same input and
 //! seed give the same model.
@@ -34,4 +35,5 @@ pub use error::SfmError;
 pub use input::{InputImage, MatchGraph, Node, PairInput, Tracks};
 pub use mapper::{InitialPairReport, Mapper, MapperOutput, VerifiedPair};
 pub use options::MapperOptions;
+pub use cairn_optim::IntrinsicsGroups;
 pub use summary::{BaReport, ImageFailure, InitialPairAttempt, PairReport, SfmSummary};

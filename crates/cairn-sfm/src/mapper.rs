@@ -75,6 +75,47 @@ impl Mapper {
         &self.options
     }
 
+    /// Reconstructs every model it can: [`Mapper::run`] on `input`, then again on the images left
+    /// unregistered (and the pairs among them), until fewer than two images remain, a run registers nothing,
+    /// or `max_models` models were built. Images that fall apart in disconnected groups give one model
+    /// each; the largest comes first.
+    pub fn run_models(
+        &self,
+        input: &MatchGraph,
+        max_models: usize,
+    ) -> Result<Vec<MapperOutput>, SfmError> {
+        let mut models: Vec<MapperOutput> = Vec::new();
+        let mut remaining = input.clone();
+        while models.len() < max_models && remaining.images.len() >= 2 {
+            let out = self.run(&remaining)?;
+            if out.reconstruction.num_reg_images() < 2 {
+                if models.is_empty() {
+                    models.push(out);
+                }
+                break;
+            }
+            let registered: BTreeSet<ImageId> = out
+                .reconstruction
+                .registered_images()
+                .map(|i| i.id())
+                .collect();
+            remaining.images.retain(|i| !registered.contains(&i.id));
+            remaining.pairs.retain(|p| {
+                !registered.contains(&p.image_a) && !registered.contains(&p.image_b)
+            });
+            info!(
+                model = models.len(),
+                registered = registered.len(),
+                left = remaining.images.len(),
+                "model done"
+            );
+            models.push(out);
+        }
+        // A model found later can be larger than an earlier one when the first initial pair sat in a small group.
+        models.sort_by_key(|m| std::cmp::Reverse(m.reconstruction.num_reg_images()));
+        Ok(models)
+    }
+
     /// Reconstructs what it can from `input`. Errors only on invalid input (unknown images, keypoints out of
     /// range) or an internal inconsistency; pairs and images that cannot be used are reported in the summary.
     pub fn run(&self, input: &MatchGraph) -> Result<MapperOutput, SfmError> {
@@ -782,13 +823,14 @@ impl State<'_> {
     }
 
     /// Bundle adjustment of `points` with the poses of `free` images refined and every other pose that
-    /// sees them held constant; intrinsics constant (the course gives K).
+    /// sees them held constant; the intrinsics groups `refine` refined, the others held.
     fn bundle_adjust(
         &mut self,
         free: &BTreeSet<ImageId>,
         points: &[Point3DId],
         max_iterations: usize,
         fix_scale: bool,
+        refine: IntrinsicsGroups,
     ) -> Result<Option<BaReport>, SfmError> {
         let mut problem = BundleProblem::new();
         let mut poses = BTreeMap::new();
@@ -828,7 +870,7 @@ impl State<'_> {
                     Some(&i) => i,
                     None => {
                         let i = problem.add_intrinsics(camera.model, &camera.params)?;
-                        problem.set_intrinsics_free(i, IntrinsicsGroups::NONE)?;
+                        problem.set_intrinsics_free(i, refine)?;
                         intrinsics.insert(camera.id, i);
                         i
                     }
@@ -875,6 +917,15 @@ impl State<'_> {
                     self.rec.set_pose(image, pose);
                 }
             }
+            if refine != IntrinsicsGroups::NONE {
+                for (&camera, &i) in &intrinsics {
+                    if let (Some((_, params)), Some(dst)) =
+                        (problem.intrinsics(i), self.rec.camera_params_mut(camera))
+                    {
+                        dst.copy_from_slice(params);
+                    }
+                }
+            }
             for &(pid, ppid) in &point_ids {
                 if let (Some(xyz), Some((dst, _, _))) =
                     (problem.point(ppid), self.rec.point3d_attrs_mut(pid))
@@ -902,7 +953,19 @@ impl State<'_> {
         let free: BTreeSet<ImageId> = self.rec.registered_images().map(|i| i.id()).collect();
         let points = self.all_points();
         self.num_global_ba += 1;
-        self.bundle_adjust(&free, &points, self.opts.global_ba_max_iterations, true)
+        // Two views cannot tell focal length from depth: intrinsics wait for a third image.
+        let refine = if free.len() >= 3 {
+            self.opts.refine_intrinsics
+        } else {
+            IntrinsicsGroups::NONE
+        };
+        self.bundle_adjust(
+            &free,
+            &points,
+            self.opts.global_ba_max_iterations,
+            true,
+            refine,
+        )
     }
 
     /// Global adjustment during the incremental phase: adjust, filter, retriangulate.
@@ -947,7 +1010,13 @@ impl State<'_> {
         let points: Vec<Point3DId> = points.into_iter().collect();
         let all_free = free.len() == self.rec.num_reg_images();
         self.num_local_ba += 1;
-        self.bundle_adjust(&free, &points, self.opts.local_ba_max_iterations, all_free)?;
+        self.bundle_adjust(
+            &free,
+            &points,
+            self.opts.local_ba_max_iterations,
+            all_free,
+            IntrinsicsGroups::NONE,
+        )?;
         self.filter(Some(&points))?;
         Ok(())
     }

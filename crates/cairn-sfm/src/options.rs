@@ -1,6 +1,7 @@
 //! The mapper's options: plain fields with documented defaults and a [`MapperOptions::validate`].
 
 use cairn_geometry::TwoViewOptions;
+use cairn_optim::IntrinsicsGroups;
 
 use crate::SfmError;
 
@@ -52,6 +53,10 @@ pub struct MapperOptions {
     /// Scale of the robust (Cauchy) loss of bundle adjustment, in pixels; 0 for plain least squares.
     /// Default 1.
     pub ba_loss_scale_px: f64,
+    /// The intrinsics refined by global bundle adjustment (local bundle adjustment holds them): none when
+    /// the calibration is known (the course, given `--camera-params`), COLMAP's focal and distortion
+    /// otherwise. Default none.
+    pub refine_intrinsics: IntrinsicsGroups,
     /// The seed from which every RANSAC seed is derived.
     pub seed: u64,
 }
@@ -81,6 +86,7 @@ impl Default for MapperOptions {
             global_ba_growth_ratio: 1.5,
             final_ba_rounds: 3,
             ba_loss_scale_px: 1.0,
+            refine_intrinsics: IntrinsicsGroups::NONE,
             seed: 0,
         }
     }

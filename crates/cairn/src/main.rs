@@ -2,8 +2,10 @@
 
 mod ba;
 mod demo;
+mod evaluate;
 mod model;
 mod nerf;
+mod reconstruct;
 mod sfm;
 
 use anyhow::Result;
@@ -37,6 +39,10 @@ enum Command {
         #[command(subcommand)]
         command: nerf::NerfCommand,
     },
+    /// Photos to cameras and a sparse cloud: features, matching, verification, mapping.
+    Reconstruct(reconstruct::ReconstructArgs),
+    /// A model against ground-truth cameras: registered images, pose errors, relative-pose AUC.
+    Evaluate(evaluate::EvaluateArgs),
     /// The course pipeline: calibrated images and precomputed matches to cameras and a sparse cloud.
     Sfm(sfm::SfmArgs),
     /// The first thing to run: a seeded synthetic scene, written as a COLMAP model and a PLY cloud.
@@ -51,6 +57,8 @@ fn main() {
         Command::Model { command } => model::run(command),
         Command::Demo(args) => demo::run(args),
         Command::Sfm(args) => sfm::run(args),
+        Command::Reconstruct(args) => reconstruct::run(args),
+        Command::Evaluate(args) => evaluate::run(args),
         Command::Nerf { command } => nerf::run(command),
     };
     if let Err(err) = result {
