@@ -31,9 +31,9 @@ mod mapper;
 mod options;
 mod summary;
 
+pub use cairn_optim::IntrinsicsGroups;
 pub use error::SfmError;
 pub use input::{InputImage, MatchGraph, Node, PairInput, Tracks};
 pub use mapper::{InitialPairReport, Mapper, MapperOutput, VerifiedPair};
 pub use options::MapperOptions;
-pub use cairn_optim::IntrinsicsGroups;
 pub use summary::{BaReport, ImageFailure, InitialPairAttempt, PairReport, SfmSummary};

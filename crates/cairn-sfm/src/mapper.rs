@@ -100,9 +100,9 @@ impl Mapper {
                 .map(|i| i.id())
                 .collect();
             remaining.images.retain(|i| !registered.contains(&i.id));
-            remaining.pairs.retain(|p| {
-                !registered.contains(&p.image_a) && !registered.contains(&p.image_b)
-            });
+            remaining
+                .pairs
+                .retain(|p| !registered.contains(&p.image_a) && !registered.contains(&p.image_b));
             info!(
                 model = models.len(),
                 registered = registered.len(),
@@ -355,18 +355,20 @@ impl Mapper {
             let mut last_global = state.rec.num_reg_images();
             loop {
                 let counts = state.count_2d3d();
+                // The image whose correspondences cover its frame best (COLMAP's visibility pyramid):
+                // many points bunched in a corner constrain a pose less than fewer spread out.
                 let next = counts
                     .iter()
-                    .filter(|(id, n)| {
+                    .filter(|(id, n, _)| {
                         *n >= opts.min_num_2d3d
                             && attempts.get(id).is_none_or(|&(k, last)| {
                                 k < opts.max_registration_attempts && *n > last
                             })
                     })
-                    .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
-                    .copied();
+                    .max_by(|a, b| a.2.cmp(&b.2).then(a.1.cmp(&b.1)).then(b.0.cmp(&a.0)))
+                    .map(|&(id, n, _)| (id, n));
                 let Some((image, n)) = next else {
-                    for (id, n) in counts {
+                    for (id, n, _) in counts {
                         failures.entry(id).or_insert_with(|| {
                             format!(
                                 "sees only {n} triangulated points (at least {} needed)",
@@ -485,6 +487,30 @@ struct State<'a> {
     gauge: Option<(ImageId, ImageId)>,
     num_local_ba: usize,
     num_global_ba: usize,
+}
+
+/// Cells of a 2^l × 2^l grid over the image at levels l = 1 … 6 that hold a 2-D-3-D correspondence;
+/// a cell counts 2^l the first time it is hit, so fine levels reward spread (Schönberger and Frahm 2016).
+#[derive(Default)]
+struct VisibilityPyramid {
+    occupied: std::collections::HashSet<(u8, u16, u16)>,
+    score: u64,
+}
+
+const VISIBILITY_LEVELS: usize = 6;
+
+impl VisibilityPyramid {
+    /// Adds a point at normalised image coordinates (0 to 1).
+    fn add(&mut self, u: f64, v: f64) {
+        for level in 1..=VISIBILITY_LEVELS {
+            let side = 1u32 << level;
+            let cx = ((u.clamp(0.0, 1.0) * side as f64) as u32).min(side - 1) as u16;
+            let cy = ((v.clamp(0.0, 1.0) * side as f64) as u32).min(side - 1) as u16;
+            if self.occupied.insert((level as u8, cx, cy)) {
+                self.score += side as u64;
+            }
+        }
+    }
 }
 
 /// One view of a point: pose matrix, normalised coordinates, camera centre.
@@ -690,20 +716,28 @@ impl State<'_> {
     }
 
     /// For every unregistered image, how many of its keypoints belong to a track with a point.
-    fn count_2d3d(&self) -> Vec<(ImageId, usize)> {
+    fn count_2d3d(&self) -> Vec<(ImageId, usize, u64)> {
         self.rec
             .images()
             .filter(|i| !i.is_registered())
             .map(|i| {
-                let n = (0..i.points2d().len() as u32)
-                    .filter(|&k| {
-                        self.tracks
-                            .track_of
-                            .get(&(i.id(), k))
-                            .is_some_and(|&t| self.point_of_track(t).is_some())
-                    })
-                    .count();
-                (i.id(), n)
+                let (w, h) = self.rec.camera(i.camera_id()).map_or((1.0, 1.0), |c| {
+                    (c.width.max(1) as f64, c.height.max(1) as f64)
+                });
+                let mut pyramid = VisibilityPyramid::default();
+                let mut n = 0;
+                for (k, p) in i.points2d().iter().enumerate() {
+                    let seen = self
+                        .tracks
+                        .track_of
+                        .get(&(i.id(), k as u32))
+                        .is_some_and(|&t| self.point_of_track(t).is_some());
+                    if seen {
+                        n += 1;
+                        pyramid.add(p.xy.x / w, p.xy.y / h);
+                    }
+                }
+                (i.id(), n, pyramid.score)
             })
             .collect()
     }
