@@ -5,8 +5,7 @@
 //! `cam_from_world`. Errors are converted to pixels by `px_per_unit` (the focal length in pixels).
 
 use nalgebra::{
-    Matrix2x3, Matrix3, Matrix4, Matrix6, SMatrix, SVector, SymmetricEigen, Vector2, Vector3,
-    Vector6,
+    Matrix2x3, Matrix3, Matrix4, Matrix6, SMatrix, SymmetricEigen, Vector2, Vector3, Vector6,
 };
 
 use cairn_core::rotation::{quat_from_angle_axis, quat_from_matrix};
@@ -254,40 +253,55 @@ fn pnp_dlt_indexed(
         return None;
     }
     let s3 = 3f64.sqrt() / mean_dist;
-    let mut ata = SMatrix::<f64, 12, 12>::zeros();
+    // The rows r1 = [P, 0, -u P], r2 = [0, P, -v P] (P = (p, 1)) make r1 r1ᵀ + r2 r2ᵀ a block matrix of
+    // P Pᵀ scaled by 1, -u, -v and u² + v²: four 4×4 sums (ten distinct entries each) per point instead
+    // of two 12×12 outer products.
+    let mut sums = [[0.0; 10]; 4];
     for i in indices.clone() {
         let p = (points[i] - centroid) * s3;
         let u = crate::linalg::apply_similarity(&t2, &xn[i]);
-        let r1 = SVector::<f64, 12>::from([
-            p.x,
-            p.y,
-            p.z,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            -u.x * p.x,
-            -u.x * p.y,
-            -u.x * p.z,
-            -u.x,
-        ]);
-        let r2 = SVector::<f64, 12>::from([
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            p.x,
-            p.y,
-            p.z,
-            1.0,
-            -u.y * p.x,
-            -u.y * p.y,
-            -u.y * p.z,
-            -u.y,
-        ]);
-        ata += r1 * r1.transpose() + r2 * r2.transpose();
+        let q = [p.x, p.y, p.z, 1.0];
+        let mut pp = [0.0; 10];
+        let mut k = 0;
+        for a in 0..4 {
+            for b in a..4 {
+                pp[k] = q[a] * q[b];
+                k += 1;
+            }
+        }
+        let scale = [1.0, -u.x, -u.y, u.x * u.x + u.y * u.y];
+        for (acc, w) in sums.iter_mut().zip(scale) {
+            for (a, v) in acc.iter_mut().zip(pp) {
+                *a += w * v;
+            }
+        }
     }
+    let block = |b: &[f64; 10]| {
+        let mut m = Matrix4::zeros();
+        let mut k = 0;
+        for r in 0..4 {
+            for c in r..4 {
+                m[(r, c)] = b[k];
+                m[(c, r)] = b[k];
+                k += 1;
+            }
+        }
+        m
+    };
+    let (pp, pu, pv, puv) = (
+        block(&sums[0]),
+        block(&sums[1]),
+        block(&sums[2]),
+        block(&sums[3]),
+    );
+    let mut ata = SMatrix::<f64, 12, 12>::zeros();
+    ata.fixed_view_mut::<4, 4>(0, 0).copy_from(&pp);
+    ata.fixed_view_mut::<4, 4>(4, 4).copy_from(&pp);
+    ata.fixed_view_mut::<4, 4>(8, 8).copy_from(&puv);
+    ata.fixed_view_mut::<4, 4>(0, 8).copy_from(&pu);
+    ata.fixed_view_mut::<4, 4>(8, 0).copy_from(&pu);
+    ata.fixed_view_mut::<4, 4>(4, 8).copy_from(&pv);
+    ata.fixed_view_mut::<4, 4>(8, 4).copy_from(&pv);
     if !ata.iter().all(|v| v.is_finite()) {
         return None;
     }
@@ -350,7 +364,7 @@ pub enum Loss {
 
 impl Loss {
     /// The loss of a squared residual `r2` (px²).
-    fn rho(self, r2: f64) -> f64 {
+    pub(crate) fn rho(self, r2: f64) -> f64 {
         match self {
             Loss::Trivial => r2,
             Loss::Huber { scale_px } => {
@@ -369,7 +383,7 @@ impl Loss {
     }
 
     /// The iteratively-reweighted-least-squares weight `ρ'(r²)` of a squared residual.
-    fn weight(self, r2: f64) -> f64 {
+    pub(crate) fn weight(self, r2: f64) -> f64 {
         match self {
             Loss::Trivial => 1.0,
             Loss::Huber { scale_px } => {

@@ -8,12 +8,15 @@ use nalgebra::{Matrix5, Schur, Vector5};
 
 use cairn_core::{Rigid3, UnitQuaternion};
 
+use crate::absolute::Loss;
 use crate::fundamental::{epipolar_row, sampson_error_sq};
 use crate::linalg::{
     gt, matrix_from_rows9, null_space9, sorted_svd3, unit_frobenius, with_singular_values,
 };
-use crate::ransac::Estimator;
+use crate::lm::{Normal9, Problem, RefineOptions, minimize, sampson_gradient};
+use crate::ransac::{Estimator, final_loss};
 use crate::triangulation::{depth, triangulate_two_view};
+use nalgebra::SVector;
 
 // ---- Polynomials in (x, y, z) of degree ≤ 3, in graded reverse-lexicographic order. ----
 
@@ -376,17 +379,25 @@ pub fn relative_pose_from_essential(
 ) -> Option<RelativePose> {
     let poses = poses_from_essential(e)?;
     let p1 = Matrix3x4::identity();
-    let mut best: Option<RelativePose> = None;
-    for pose in poses {
+    // The poses come in pairs (R, t), (R, -t). Flipping t negates the right-hand side of the inhomogeneous
+    // two-view DLT (camera 1's rows have none), so the point triangulates to -X, with both depths negated:
+    // one triangulation per rotation counts the matches in front for both signs of t.
+    let mut counts = [0usize; 4];
+    for (pair, pose) in [(0, &poses[0]), (2, &poses[2])] {
         let p2 = pose.matrix();
-        let count = x1
-            .iter()
-            .zip(x2)
-            .filter(|(a, b)| {
-                triangulate_two_view(&p1, &p2, a, b)
-                    .is_some_and(|x| x.z > 0.0 && depth(&p2, &x) > 0.0)
-            })
-            .count();
+        for (a, b) in x1.iter().zip(x2) {
+            if let Some(x) = triangulate_two_view(&p1, &p2, a, b) {
+                let (z1, z2) = (x.z, depth(&p2, &x));
+                if z1 > 0.0 && z2 > 0.0 {
+                    counts[pair] += 1;
+                } else if z1 < 0.0 && z2 < 0.0 {
+                    counts[pair + 1] += 1;
+                }
+            }
+        }
+    }
+    let mut best: Option<RelativePose> = None;
+    for (pose, count) in poses.into_iter().zip(counts) {
         if count > 0 && best.is_none_or(|b| count > b.num_in_front) {
             best = Some(RelativePose {
                 cam2_from_cam1: pose,
@@ -412,6 +423,7 @@ pub struct EssentialEstimator<'a> {
     x1: &'a [Vector2<f64>],
     x2: &'a [Vector2<f64>],
     px_per_unit_sq: f64,
+    px_per_unit: f64,
 }
 
 impl<'a> EssentialEstimator<'a> {
@@ -423,7 +435,24 @@ impl<'a> EssentialEstimator<'a> {
             x1: &x1[..n],
             x2: &x2[..n],
             px_per_unit_sq: px_per_unit * px_per_unit,
+            px_per_unit,
         }
+    }
+}
+
+impl EssentialEstimator<'_> {
+    fn refine_with(
+        &self,
+        inliers: &[usize],
+        model: &Matrix3<f64>,
+        max_iterations: usize,
+        loss: Loss,
+    ) -> Option<Matrix3<f64>> {
+        let options = RefineOptions {
+            max_iterations,
+            loss,
+        };
+        refine_essential_with(model, self.x1, self.x2, inliers, self.px_per_unit, &options)
     }
 }
 
@@ -457,22 +486,21 @@ impl Estimator for EssentialEstimator<'_> {
     fn fit_nonminimal(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
         // The linear 8-point fit projected onto the essential manifold is often worse than the 5-point model
         // it starts from (the projection undoes the least-squares fit); a few manifold steps are not.
-        refine_essential(model, self.x1, self.x2, inliers, 3)
+        self.refine_with(inliers, model, 3, Loss::Trivial)
     }
 
     fn refine(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-        refine_essential(model, self.x1, self.x2, inliers, 20)
+        self.refine_with(inliers, model, 20, Loss::Trivial)
     }
-}
 
-/// The signed Sampson residual `x2ᵀ M x1 / ‖∇‖` (M = E or F), in the unit of the coordinates.
-#[inline]
-pub(crate) fn signed_sampson(m: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> f64 {
-    let mx1 = m * Vector3::new(x1.x, x1.y, 1.0);
-    let mtx2 = m.transpose() * Vector3::new(x2.x, x2.y, 1.0);
-    let e = x2.x * mx1.x + x2.y * mx1.y + mx1.z;
-    let denom = mx1.x * mx1.x + mx1.y * mx1.y + mtx2.x * mtx2.x + mtx2.y * mtx2.y;
-    e / denom.sqrt()
+    fn refine_final(
+        &self,
+        inliers: &[usize],
+        model: &Matrix3<f64>,
+        max_error_px: f64,
+    ) -> Option<Matrix3<f64>> {
+        self.refine_with(inliers, model, 20, final_loss(max_error_px))
+    }
 }
 
 /// Two unit vectors completing `t` (unit) to an orthonormal basis.
@@ -487,9 +515,8 @@ fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
 }
 
 /// Non-linear refinement of an essential matrix: Levenberg-Marquardt on the Sampson distances of the matches
-/// `indices` (normalised coordinates), over the 5-dimensional manifold `E = [t]ₓ R` (`R ← exp([ω]ₓ) R`, `t` on
-/// the unit sphere). Returns the refined `E` (unit norm), or `None` when `e` cannot be decomposed or fewer than
-/// six matches are given.
+/// `indices` (normalised coordinates), least squares, at most `max_iterations` iterations; see
+/// [`refine_essential_with`].
 pub fn refine_essential(
     e: &Matrix3<f64>,
     x1: &[Vector2<f64>],
@@ -497,29 +524,129 @@ pub fn refine_essential(
     indices: &[usize],
     max_iterations: usize,
 ) -> Option<Matrix3<f64>> {
+    let options = RefineOptions {
+        max_iterations,
+        loss: Loss::Trivial,
+    };
+    refine_essential_with(e, x1, x2, indices, 1.0, &options)
+}
+
+/// Non-linear refinement of an essential matrix: Levenberg-Marquardt on the Sampson distances of the matches
+/// `indices` (normalised coordinates, scaled to pixels by `px_per_unit` for the loss of `options`), over the
+/// 5-dimensional manifold `E = [t]ₓ R` (`R ← exp([ω]ₓ) R`, `t` on the unit sphere), with analytic
+/// Jacobians. Returns the refined `E` (unit norm), or `None` when `e` cannot be decomposed or fewer than six
+/// matches are given.
+pub fn refine_essential_with(
+    e: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    indices: &[usize],
+    px_per_unit: f64,
+    options: &RefineOptions,
+) -> Option<Matrix3<f64>> {
     if indices.len() < 6 || indices.iter().any(|&i| i >= x1.len().min(x2.len())) {
         return None;
     }
+    if !(px_per_unit.is_finite() && px_per_unit > 0.0) {
+        return None;
+    }
     let pose = poses_from_essential(e)?[0];
-    let r0 = pose.rotation.to_rotation_matrix().into_inner();
-    let t0 = pose.translation;
-    let (b1, b2) = tangent_basis(&t0);
-    let model = |p: &nalgebra::SVector<f64, 5>| {
-        let r = nalgebra::Rotation3::new(Vector3::new(p[0], p[1], p[2])).into_inner() * r0;
-        let t = (t0 + b1 * p[3] + b2 * p[4]).normalize();
-        cairn_core::rotation::skew(&t) * r
+    let start = EssentialModel {
+        r: pose.rotation.to_rotation_matrix().into_inner(),
+        t: pose.translation,
     };
-    let (p, _) = crate::lm::levenberg_marquardt(
-        nalgebra::SVector::<f64, 5>::zeros(),
-        indices.len(),
-        max_iterations,
-        |p, out| {
-            let m = model(p);
-            for (o, &i) in out.iter_mut().zip(indices) {
-                *o = signed_sampson(&m, &x1[i], &x2[i]);
+    let problem = EssentialProblem {
+        x1,
+        x2,
+        indices,
+        px_per_unit,
+        loss: options.loss,
+    };
+    let (m, _) = minimize(&problem, start, options.max_iterations)?;
+    unit_frobenius(m.matrix())
+}
+
+#[derive(Clone, Copy, Debug)]
+struct EssentialModel {
+    r: Matrix3<f64>,
+    /// Unit length.
+    t: Vector3<f64>,
+}
+
+impl EssentialModel {
+    fn matrix(&self) -> Matrix3<f64> {
+        cairn_core::rotation::skew(&self.t) * self.r
+    }
+}
+
+struct EssentialProblem<'a> {
+    x1: &'a [Vector2<f64>],
+    x2: &'a [Vector2<f64>],
+    indices: &'a [usize],
+    px_per_unit: f64,
+    loss: Loss,
+}
+
+impl Problem<5> for EssentialProblem<'_> {
+    type Model = EssentialModel;
+
+    fn linearize(&self, m: &EssentialModel) -> Option<(SMatrix<f64, 5, 5>, SVector<f64, 5>, f64)> {
+        let e = m.matrix();
+        let f = self.px_per_unit;
+        let mut normal = Normal9::new(self.loss);
+        for &i in self.indices {
+            let (r, mut g) = sampson_gradient(&e, &self.x1[i], &self.x2[i], 1.0, 1.0)?;
+            for v in &mut g {
+                *v *= f;
             }
-            out.iter().all(|v| v.is_finite())
-        },
-    )?;
-    unit_frobenius(model(&p))
+            if !normal.add(&[g], &[r * f]) {
+                return None;
+            }
+        }
+        let tx = cairn_core::rotation::skew(&m.t);
+        let skew = cairn_core::rotation::skew;
+        let (b1, b2) = tangent_basis(&m.t);
+        let g = crate::lm::jacobian_columns(&[
+            tx * skew(&Vector3::x()) * m.r,
+            tx * skew(&Vector3::y()) * m.r,
+            tx * skew(&Vector3::z()) * m.r,
+            skew(&b1) * m.r,
+            skew(&b2) * m.r,
+        ]);
+        let (jtj, jtr) = normal.project(&g);
+        Some((jtj, jtr, normal.cost()))
+    }
+
+    fn retract(&self, m: &EssentialModel, p: &SVector<f64, 5>) -> EssentialModel {
+        let (b1, b2) = tangent_basis(&m.t);
+        EssentialModel {
+            r: nalgebra::Rotation3::new(Vector3::new(p[0], p[1], p[2])).into_inner() * m.r,
+            t: (m.t + b1 * p[3] + b2 * p[4]).normalize(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod refine_tests {
+    use super::*;
+
+    #[test]
+    fn essential_problem_gradient_matches_central_differences() {
+        let (r, t, x1, x2) = crate::lm::test_matches(40, 0.002);
+        let indices: Vec<usize> = (0..x1.len()).collect();
+        let model = EssentialModel {
+            r,
+            t: t.normalize(),
+        };
+        for loss in [Loss::Trivial, Loss::Cauchy { scale_px: 1.0 }] {
+            let problem = EssentialProblem {
+                x1: &x1,
+                x2: &x2,
+                indices: &indices,
+                px_per_unit: 500.0,
+                loss,
+            };
+            crate::lm::check_gradient(&problem, &model, 1e-6);
+        }
+    }
 }

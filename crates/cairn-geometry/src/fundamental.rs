@@ -15,7 +15,10 @@ use crate::poly::solve_cubic;
 
 /// Relative pivot below which a minimal sample's design matrix is rank deficient (degenerate).
 const MINIMAL_PIVOT_TOL: f64 = 1e-10;
-use crate::ransac::Estimator;
+use crate::absolute::Loss;
+use crate::lm::{Normal9, Problem, RefineOptions, jacobian_columns, minimize, sampson_gradient};
+use crate::ransac::{Estimator, final_loss};
+use nalgebra::{SMatrix, SVector};
 
 /// The row of the epipolar constraint `x2ᵀ F x1 = aᵀ f` for `f` the rows of `F`.
 #[inline]
@@ -211,6 +214,27 @@ impl<'a> FundamentalEstimator<'a> {
         unit_frobenius(self.t2.transpose() * f * self.t1)
     }
 
+    fn refine_with(
+        &self,
+        inliers: &[usize],
+        model: &Matrix3<f64>,
+        loss: Loss,
+    ) -> Option<Matrix3<f64>> {
+        if inliers.len() < 8 {
+            return None;
+        }
+        let data = NormalizedData {
+            x1: &NormalizedPoints::Pre(&self.x1n),
+            x2: &NormalizedPoints::Pre(&self.x2n),
+            indices: inliers,
+        };
+        let options = RefineOptions {
+            max_iterations: 20,
+            loss,
+        };
+        refine_normalized(model, &data, &self.t1, &self.t2, &options)
+    }
+
     /// Weighted 8-point on `indices`, weights from the Sampson denominators of `weights_from` (or 1).
     fn weighted_fit(
         &self,
@@ -298,15 +322,22 @@ impl Estimator for FundamentalEstimator<'_> {
     }
 
     fn refine(&self, inliers: &[usize], model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-        refine_fundamental(model, self.x1, self.x2, inliers, 20)
+        self.refine_with(inliers, model, Loss::Trivial)
+    }
+
+    fn refine_final(
+        &self,
+        inliers: &[usize],
+        model: &Matrix3<f64>,
+        max_error_px: f64,
+    ) -> Option<Matrix3<f64>> {
+        self.refine_with(inliers, model, final_loss(max_error_px))
     }
 }
 
 /// Non-linear refinement of a fundamental matrix: Levenberg-Marquardt on the Sampson distances (pixels) of
-/// the matches `indices`, over the rank-2 manifold `F = T2ᵀ U diag(1, s, 0) Vᵀ T1` (Bartoli & Sturm 2004,
-/// "Non-linear estimation of the fundamental matrix with minimal parameters": `U`, `V` rotations updated as
-/// `exp([ω]ₓ) U`, 7 parameters), in Hartley-normalised coordinates for conditioning. Returns the refined `F`
-/// (unit norm), or `None` for fewer than eight matches or an SVD failure.
+/// the matches `indices`, least squares, at most `max_iterations` iterations; see
+/// [`refine_fundamental_with`].
 pub fn refine_fundamental(
     f: &Matrix3<f64>,
     x1: &[Vector2<f64>],
@@ -314,41 +345,230 @@ pub fn refine_fundamental(
     indices: &[usize],
     max_iterations: usize,
 ) -> Option<Matrix3<f64>> {
+    refine_fundamental_with(
+        f,
+        x1,
+        x2,
+        indices,
+        &RefineOptions {
+            max_iterations,
+            loss: Loss::Trivial,
+        },
+    )
+}
+
+/// Non-linear refinement of a fundamental matrix: Levenberg-Marquardt on the Sampson distances (pixels) of
+/// the matches `indices` under the robust loss of `options`, over the rank-2 manifold
+/// `F = T2ᵀ U diag(1, s, 0) Vᵀ T1` (Bartoli & Sturm 2004, "Non-linear estimation of the fundamental matrix
+/// with minimal parameters": `U`, `V` rotations updated as `exp([ω]ₓ) U`, 7 parameters), in
+/// Hartley-normalised coordinates for conditioning, with analytic Jacobians. Returns the refined `F` (unit
+/// norm), or `None` for fewer than eight matches or an SVD failure.
+pub fn refine_fundamental_with(
+    f: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    indices: &[usize],
+    options: &RefineOptions,
+) -> Option<Matrix3<f64>> {
     if indices.len() < 8 || indices.iter().any(|&i| i >= x1.len().min(x2.len())) {
         return None;
     }
     let t1 = hartley_normalization(indices.iter().map(|&i| &x1[i]))?;
     let t2 = hartley_normalization(indices.iter().map(|&i| &x2[i]))?;
+    let data = NormalizedData {
+        x1: &NormalizedPoints::Map(x1, t1),
+        x2: &NormalizedPoints::Map(x2, t2),
+        indices,
+    };
+    refine_normalized(f, &data, &t1, &t2, options)
+}
+
+/// Points seen through a Hartley normalisation: precomputed, or mapped on the fly.
+pub(crate) enum NormalizedPoints<'a> {
+    Pre(&'a [Vector2<f64>]),
+    Map(&'a [Vector2<f64>], Matrix3<f64>),
+}
+
+impl NormalizedPoints<'_> {
+    #[inline]
+    pub(crate) fn get(&self, i: usize) -> Vector2<f64> {
+        match self {
+            NormalizedPoints::Pre(p) => p[i],
+            NormalizedPoints::Map(p, t) => apply_similarity(t, &p[i]),
+        }
+    }
+}
+
+pub(crate) struct NormalizedData<'a> {
+    pub x1: &'a NormalizedPoints<'a>,
+    pub x2: &'a NormalizedPoints<'a>,
+    pub indices: &'a [usize],
+}
+
+/// `F̂ = U diag(1, s, 0) Vᵀ` in normalised coordinates.
+#[derive(Clone, Copy, Debug)]
+struct RankTwo {
+    u: Matrix3<f64>,
+    v: Matrix3<f64>,
+    s: f64,
+}
+
+impl RankTwo {
+    fn matrix(&self) -> Matrix3<f64> {
+        let mut d = self.u;
+        d.set_column(1, &(self.u.column(1) * self.s));
+        d.set_column(2, &Vector3::zeros());
+        d * self.v.transpose()
+    }
+}
+
+struct FundamentalProblem<'a> {
+    data: &'a NormalizedData<'a>,
+    /// Squared scales of the normalisations (pixels per normalised unit, squared).
+    a1: f64,
+    a2: f64,
+    loss: Loss,
+}
+
+impl Problem<7> for FundamentalProblem<'_> {
+    type Model = RankTwo;
+
+    fn linearize(&self, m: &RankTwo) -> Option<(SMatrix<f64, 7, 7>, SVector<f64, 7>, f64)> {
+        let f = m.matrix();
+        let mut normal = Normal9::new(self.loss);
+        for &i in self.data.indices {
+            let (r, g) = sampson_gradient(
+                &f,
+                &self.data.x1.get(i),
+                &self.data.x2.get(i),
+                self.a1,
+                self.a2,
+            )?;
+            if !normal.add(&[g], &[r]) {
+                return None;
+            }
+        }
+        let e = [Vector3::x(), Vector3::y(), Vector3::z()];
+        let skew = |k: usize| cairn_core::rotation::skew(&e[k]);
+        let mut uv = Matrix3::zeros();
+        for i in 0..3 {
+            for j in 0..3 {
+                uv[(i, j)] = m.u[(i, 1)] * m.v[(j, 1)];
+            }
+        }
+        let g = jacobian_columns(&[
+            skew(0) * f,
+            skew(1) * f,
+            skew(2) * f,
+            -f * skew(0),
+            -f * skew(1),
+            -f * skew(2),
+            uv,
+        ]);
+        let (jtj, jtr) = normal.project(&g);
+        Some((jtj, jtr, normal.cost()))
+    }
+
+    fn retract(&self, m: &RankTwo, p: &SVector<f64, 7>) -> RankTwo {
+        RankTwo {
+            u: nalgebra::Rotation3::new(Vector3::new(p[0], p[1], p[2])).into_inner() * m.u,
+            v: nalgebra::Rotation3::new(Vector3::new(p[3], p[4], p[5])).into_inner() * m.v,
+            s: m.s + p[6],
+        }
+    }
+}
+
+/// The refinement of [`refine_fundamental_with`] on normalised data (`T1`, `T2` the normalisations).
+pub(crate) fn refine_normalized(
+    f: &Matrix3<f64>,
+    data: &NormalizedData<'_>,
+    t1: &Matrix3<f64>,
+    t2: &Matrix3<f64>,
+    options: &RefineOptions,
+) -> Option<Matrix3<f64>> {
     let f_hat = t2.try_inverse()?.transpose() * f * t1.try_inverse()?;
-    let (mut u0, s, mut v0) = crate::linalg::sorted_svd3(&f_hat)?;
+    let (mut u, s, mut v) = crate::linalg::sorted_svd3(&f_hat)?;
     if !crate::linalg::gt(s[0], 0.0) {
         return None;
     }
     // F is defined up to sign: flipping U's or V's sign makes both rotations without changing the model.
-    if u0.determinant() < 0.0 {
-        u0 = -u0;
+    if u.determinant() < 0.0 {
+        u = -u;
     }
-    if v0.determinant() < 0.0 {
-        v0 = -v0;
+    if v.determinant() < 0.0 {
+        v = -v;
     }
-    let s0 = s[1] / s[0];
-    let model = |p: &nalgebra::SVector<f64, 7>| {
-        let u = nalgebra::Rotation3::new(Vector3::new(p[0], p[1], p[2])).into_inner() * u0;
-        let v = nalgebra::Rotation3::new(Vector3::new(p[3], p[4], p[5])).into_inner() * v0;
-        let d = Matrix3::from_diagonal(&Vector3::new(1.0, s0 + p[6], 0.0));
-        t2.transpose() * (u * d * v.transpose()) * t1
+    let problem = FundamentalProblem {
+        data,
+        a1: t1[(0, 0)] * t1[(0, 0)],
+        a2: t2[(0, 0)] * t2[(0, 0)],
+        loss: options.loss,
     };
-    let (p, _) = crate::lm::levenberg_marquardt(
-        nalgebra::SVector::<f64, 7>::zeros(),
-        indices.len(),
-        max_iterations,
-        |p, out| {
-            let m = model(p);
-            for (o, &i) in out.iter_mut().zip(indices) {
-                *o = crate::essential::signed_sampson(&m, &x1[i], &x2[i]);
-            }
-            out.iter().all(|v| v.is_finite())
-        },
-    )?;
-    unit_frobenius(model(&p))
+    let start = RankTwo {
+        u,
+        v,
+        s: s[1] / s[0],
+    };
+    let (m, _) = minimize(&problem, start, options.max_iterations)?;
+    unit_frobenius(t2.transpose() * m.matrix() * t1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fundamental_problem_gradient_matches_central_differences() {
+        let (r, t, x1, x2) = crate::lm::test_matches(40, 0.01);
+        // Pixels: K = [500 0 320; 0 500 240].
+        let px = |p: &Vector2<f64>| Vector2::new(500.0 * p.x + 320.0, 500.0 * p.y + 240.0);
+        let (x1, x2): (Vec<_>, Vec<_>) = x1.iter().zip(&x2).map(|(a, b)| (px(a), px(b))).unzip();
+        let indices: Vec<usize> = (0..x1.len()).collect();
+        let t1 = hartley_normalization(x1.iter()).unwrap();
+        let t2 = hartley_normalization(x2.iter()).unwrap();
+        let (p1, p2) = (
+            NormalizedPoints::Map(&x1, t1),
+            NormalizedPoints::Map(&x2, t2),
+        );
+        let data = NormalizedData {
+            x1: &p1,
+            x2: &p2,
+            indices: &indices,
+        };
+        let e = cairn_core::rotation::skew(&t) * r;
+        let k_inv = Matrix3::new(
+            1.0 / 500.0,
+            0.0,
+            -0.64,
+            0.0,
+            1.0 / 500.0,
+            -0.48,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let f = k_inv.transpose() * e * k_inv;
+        let f_hat = t2.try_inverse().unwrap().transpose() * f * t1.try_inverse().unwrap();
+        let (mut u, s, mut v) = crate::linalg::sorted_svd3(&f_hat).unwrap();
+        if u.determinant() < 0.0 {
+            u = -u;
+        }
+        if v.determinant() < 0.0 {
+            v = -v;
+        }
+        let model = RankTwo {
+            u,
+            v,
+            s: s[1] / s[0],
+        };
+        for loss in [Loss::Trivial, Loss::Cauchy { scale_px: 1.0 }] {
+            let problem = FundamentalProblem {
+                data: &data,
+                a1: t1[(0, 0)] * t1[(0, 0)],
+                a2: t2[(0, 0)] * t2[(0, 0)],
+                loss,
+            };
+            crate::lm::check_gradient(&problem, &model, 1e-6);
+        }
+    }
 }

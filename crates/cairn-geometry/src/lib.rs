@@ -39,6 +39,7 @@ pub use essential::*;
 pub use fundamental::*;
 pub use homography::*;
 pub use linalg::hartley_normalization;
+pub use lm::RefineOptions;
 pub use poly::{solve_cubic, solve_quadratic};
 pub use ransac::*;
 pub use triangulation::*;

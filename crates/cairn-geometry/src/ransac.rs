@@ -11,9 +11,11 @@
 //!    repeated while the score improves);
 //! 5. stop after `k = log(1 - p) / log(1 - w^s)` trials (confidence `p`, best inlier ratio `w`, sample size
 //!    `s`), clamped to `[min_trials, max_trials]`;
-//! 6. refine the final model non-linearly on its inliers ([`Estimator::refine`]), kept when it scores better.
-//!    Once, at the end: the refinement is the expensive part of the local optimisation and only the final
-//!    model needs it (the re-fits already steer the search).
+//! 6. refine the final model non-linearly on its inliers ([`Estimator::refine_final`]: for this crate's
+//!    estimators Levenberg-Marquardt with analytic Jacobians under a Cauchy loss scaled by the threshold),
+//!    kept unless it raises the MSAC score by more than 1 %. Once, at the end: the refinement is the
+//!    expensive part of the local optimisation and only the final model needs it (the re-fits already
+//!    steer the search).
 //!
 //! Everything random comes from the sampler's generator, seeded by [`RansacOptions::seed`]: the same input
 //! and seed give the same report.
@@ -48,7 +50,32 @@ pub trait Estimator {
     fn refine(&self, _inliers: &[usize], _model: &Self::Model) -> Option<Self::Model> {
         None
     }
+    /// The refinement of the final model on its inliers at the run's threshold `max_error_px`: by default
+    /// [`Estimator::refine`]; the estimators of this crate minimise a robust loss there ([`final_loss`]).
+    fn refine_final(
+        &self,
+        inliers: &[usize],
+        model: &Self::Model,
+        _max_error_px: f64,
+    ) -> Option<Self::Model> {
+        self.refine(inliers, model)
+    }
 }
+
+/// The robust loss of the final refinement of F and E at threshold `max_error_px`: Cauchy with half the
+/// threshold as its scale (as PoseLib's default refinement after its RANSAC), so that the inliers near the
+/// threshold, where the outliers that happen to fall inside it concentrate, weigh less than in a
+/// least-squares fit.
+pub fn final_loss(max_error_px: f64) -> crate::Loss {
+    crate::Loss::Cauchy {
+        scale_px: 0.5 * max_error_px,
+    }
+}
+
+/// How much the final refinement may raise the MSAC score (relatively) and still be kept: a robust loss
+/// trades a little of the truncated squared error for less weight on the residuals near the threshold (the
+/// observed trade is below 0.1 %); a larger rise would mean the refinement left the model's basin.
+const FINAL_REFINE_SLACK: f64 = 0.01;
 
 /// Draws minimal samples: `out.len()` distinct indices in `0..num_data`.
 pub trait Sampler {
@@ -376,10 +403,11 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         {
             self.collect_inliers(estimator, model, &mut inliers);
             if inliers.len() > s
-                && let Some(refined) = estimator.refine(&inliers, model)
+                && let Some(refined) = estimator.refine_final(&inliers, model, opts.max_error_px)
             {
-                let refined_score = self.score(estimator, &refined, best_score);
-                if refined_score < best_score {
+                let refined_score =
+                    self.score(estimator, &refined, best_score * (1.0 + FINAL_REFINE_SLACK));
+                if refined_score <= best_score * (1.0 + FINAL_REFINE_SLACK) {
                     best_score = refined_score;
                     best = Some(refined);
                     report.num_lo_improvements += 1;

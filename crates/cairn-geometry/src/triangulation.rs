@@ -45,8 +45,28 @@ pub fn triangulate_two_view(
             atb -= a * r[3];
         }
     }
-    let x = ata.cholesky()?.solve(&atb);
+    let x = solve_spd3(&ata, &atb)?;
     x.iter().all(|c| c.is_finite()).then_some(x)
+}
+
+/// `A x = b` for a symmetric positive-definite 3×3 `A` by an unrolled Cholesky factorisation; `None` when a
+/// pivot is not positive (as `nalgebra`'s `cholesky`, without its generic loops).
+#[inline]
+fn solve_spd3(a: &Matrix3<f64>, b: &Vector3<f64>) -> Option<Vector3<f64>> {
+    let pos = |v: f64| (v > 0.0).then(|| v.sqrt());
+    let l00 = pos(a[(0, 0)])?;
+    let l10 = a[(1, 0)] / l00;
+    let l20 = a[(2, 0)] / l00;
+    let l11 = pos(a[(1, 1)] - l10 * l10)?;
+    let l21 = (a[(2, 1)] - l20 * l10) / l11;
+    let l22 = pos(a[(2, 2)] - l20 * l20 - l21 * l21)?;
+    let y0 = b.x / l00;
+    let y1 = (b.y - l10 * y0) / l11;
+    let y2 = (b.z - l20 * y0 - l21 * y1) / l22;
+    let x2 = y2 / l22;
+    let x1 = (y1 - l21 * x2) / l11;
+    let x0 = (y0 - l10 * x1 - l20 * x2) / l00;
+    Some(Vector3::new(x0, x1, x2))
 }
 
 fn smallest_eigvec4_point(ata: Matrix4<f64>) -> Option<Vector3<f64>> {
