@@ -25,7 +25,10 @@ pub mod verify;
 pub use database::{Database, TwoViewConfig, TwoViewGeometry, pair_id};
 pub use error::FeaturesError;
 pub use image::{GrayImage, load_gray};
-pub use matching::{DescriptorMatrix, MatchOptions, match_descriptors};
+pub use matching::{
+    DescriptorMatrix, Kernel, MatchOptions, match_descriptors, match_descriptors_reference,
+    match_descriptors_with,
+};
 pub use pairs::PairSelection;
 pub use pipeline::{CameraOptions, extract_folder, match_database};
 pub use sift::{
