@@ -454,54 +454,50 @@ pub fn refine_pose(
         }
     };
     let f2 = px_per_unit * px_per_unit;
-    let cost = |pose: &Rigid3| -> f64 {
-        idx.iter()
-            .map(|&i| {
-                let r2 = reprojection_error_sq(pose, &points_in_world[i], &xn[i], px_per_unit);
-                if r2.is_finite() {
-                    options.loss.rho(r2)
-                } else {
-                    1e30
-                }
-            })
-            .sum()
+    // The normal equations and the robust cost at a pose, in one pass over the observations (a point on or
+    // behind the camera plane costs 1e30 and adds no gradient, as in `reprojection_error_sq`).
+    let linearize = |pose: &Rigid3| -> (Matrix6<f64>, Vector6<f64>, f64) {
+        let mut jtj = Matrix6::zeros();
+        let mut jtr = Vector6::zeros();
+        let mut cost = 0.0;
+        let r_mat = pose.rotation.to_rotation_matrix().into_inner();
+        for &i in idx {
+            let rx = r_mat * points_in_world[i];
+            let q = rx + pose.translation;
+            if q.z <= f64::EPSILON {
+                cost += 1e30;
+                continue;
+            }
+            let inv_z = 1.0 / q.z;
+            let (u, v) = (q.x * inv_z, q.y * inv_z);
+            let res = Vector2::new(u - xn[i].x, v - xn[i].y);
+            let r2 = res.norm_squared() * f2;
+            if !r2.is_finite() {
+                cost += 1e30;
+                continue;
+            }
+            cost += options.loss.rho(r2);
+            let w = options.loss.weight(r2);
+            // ∂π/∂q = [1/z 0 -u/z; 0 1/z -v/z]; dq/dω = -[R X]ₓ, dq/dt = I.
+            let dproj = Matrix2x3::new(inv_z, 0.0, -u * inv_z, 0.0, inv_z, -v * inv_z);
+            let jr = dproj * (-cairn_core::rotation::skew(&rx));
+            let mut j = SMatrix::<f64, 2, 6>::zeros();
+            j.fixed_view_mut::<2, 3>(0, 0).copy_from(&jr);
+            j.fixed_view_mut::<2, 3>(0, 3).copy_from(&dproj);
+            let jt = j.transpose();
+            jtj += (jt * j) * w;
+            jtr += (jt * res) * w;
+        }
+        (jtj, jtr, cost)
     };
     let mut pose = *initial;
-    let initial_cost = cost(&pose);
+    let (mut jtj, mut jtr, initial_cost) = linearize(&pose);
     let mut current = initial_cost;
     let mut mu = options.initial_damping;
     let mut converged = false;
     let mut iterations = 0;
     while iterations < options.max_iterations {
         iterations += 1;
-        let mut jtj = Matrix6::zeros();
-        let mut jtr = Vector6::zeros();
-        let r_mat = pose.rotation.to_rotation_matrix().into_inner();
-        for &i in idx {
-            let rx = r_mat * points_in_world[i];
-            let q = rx + pose.translation;
-            if q.z <= f64::EPSILON {
-                continue;
-            }
-            let inv_z = 1.0 / q.z;
-            let res = Vector2::new(q.x * inv_z - xn[i].x, q.y * inv_z - xn[i].y);
-            let w = options.loss.weight(res.norm_squared() * f2);
-            let dproj = Matrix2x3::new(
-                inv_z,
-                0.0,
-                -q.x * inv_z * inv_z,
-                0.0,
-                inv_z,
-                -q.y * inv_z * inv_z,
-            );
-            // dq/dω = -[R X]ₓ, dq/dt = I.
-            let jr = dproj * (-cairn_core::rotation::skew(&rx));
-            let mut j = SMatrix::<f64, 2, 6>::zeros();
-            j.fixed_view_mut::<2, 3>(0, 0).copy_from(&jr);
-            j.fixed_view_mut::<2, 3>(0, 3).copy_from(&dproj);
-            jtj += j.transpose() * j * w;
-            jtr += j.transpose() * res * w;
-        }
         let mut accepted = false;
         while mu < 1e12 {
             let mut a = jtj;
@@ -513,21 +509,33 @@ pub fn refine_pose(
                 continue;
             };
             let step = chol.solve(&(-jtr));
+            // The decrease the linear model predicts: a step predicted below the tolerance is the last
+            // one, taken when it lowers the cost (no more damped retries, each of which costs a pass).
+            let predicted = -(2.0 * step.dot(&jtr) + (jtj * step).dot(&step));
+            let last = predicted < 1e-12 * current;
             let omega = Vector3::new(step[0], step[1], step[2]);
             let dt = Vector3::new(step[3], step[4], step[5]);
             let candidate = Rigid3::new(
                 quat_from_angle_axis(&omega) * pose.rotation,
                 pose.translation + dt,
             );
-            let c = cost(&candidate);
+            // The candidate is linearised at once: accepted steps (most of them) need no second pass.
+            let (j, r, c) = linearize(&candidate);
             if c < current {
-                let small = step.norm() < 1e-12 * (1.0 + pose.translation.norm())
+                let small = last
+                    || step.norm() < 1e-12 * (1.0 + pose.translation.norm())
                     || (current - c) < 1e-12 * current;
                 pose = candidate;
                 current = c;
+                (jtj, jtr) = (j, r);
                 mu = (mu / 10.0).max(1e-12);
                 accepted = true;
                 converged = small;
+                break;
+            }
+            if last {
+                accepted = true;
+                converged = true;
                 break;
             }
             mu *= 10.0;

@@ -61,12 +61,22 @@ impl Normal9 {
             return false;
         }
         let w = self.cost.add(r2);
+        // One residual per datum (F, E): the curvature of the loss along the residual, `ρ' + 2 ρ'' r²`
+        // (Triggs et al. 2000, "Bundle adjustment — a modern synthesis", §4.3), in the Hessian instead of
+        // the IRLS weight `ρ'` alone: a Newton step for the loss, which converges in fewer iterations. Kept
+        // at least a tenth of `ρ'` where the loss is concave (beyond its scale). The gradient, and so the
+        // optimum, is unchanged.
+        let wh = if K == 1 {
+            (w + self.cost.second_derivative(r2) * 2.0 * r2).max(0.1 * w)
+        } else {
+            w
+        };
         for k in 0..K {
             let gk = &g[k];
             let wr = w * r[k];
             let mut at = 0;
             for row in 0..9 {
-                let wg = w * gk[row];
+                let wg = wh * gk[row];
                 self.b[row] += gk[row] * wr;
                 for (a, g) in self.a[at..at + 9 - row].iter_mut().zip(&gk[row..]) {
                     *a += wg * g;
@@ -140,6 +150,26 @@ impl RobustCost {
         }
     }
 
+    /// `ρ''(r²)` (zero for least squares).
+    #[inline]
+    fn second_derivative(&self, r2: f64) -> f64 {
+        match self.loss {
+            Loss::Trivial => 0.0,
+            Loss::Huber { scale_px } => {
+                if r2 <= scale_px * scale_px {
+                    0.0
+                } else {
+                    -0.5 * scale_px / (r2 * r2.sqrt())
+                }
+            }
+            Loss::Cauchy { scale_px } => {
+                let c2 = scale_px * scale_px;
+                let d = 1.0 + r2 / c2;
+                -1.0 / (c2 * d * d)
+            }
+        }
+    }
+
     fn total(&self) -> f64 {
         match self.loss {
             Loss::Cauchy { scale_px } => scale_px * scale_px * (self.sum + self.product.ln()),
@@ -190,6 +220,11 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
                 mu *= 10.0;
                 continue;
             }
+            // The decrease the linear model predicts (the cost is `Σ ρ`, its gradient `2 JᵀWr`). A step
+            // predicted below the tolerance is the last one: taken when it lowers the cost, and the fit has
+            // converged either way (no more damped retries, each of which would cost a pass).
+            let predicted = -(2.0 * step.dot(&jtr) + (jtj * step).dot(&step));
+            let last = predicted < 1e-8 * cost;
             let candidate = problem.retract(&model, &step);
             if let Some((j, r, c)) = problem.linearize(&candidate)
                 && c < cost
@@ -200,10 +235,13 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
                 mu = (mu * 0.1).max(1e-12);
                 improved = true;
                 // A relative gain of 1e-8 is far below the noise: the fit has converged.
-                if relative_gain < 1e-8 {
+                if last || relative_gain < 1e-8 {
                     return Some((model, cost));
                 }
                 break;
+            }
+            if last {
+                return Some((model, cost));
             }
             mu *= 10.0;
         }

@@ -315,28 +315,30 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         &self.options
     }
 
-    /// The score of `model` over all data, stopping once it exceeds `bound` (then the returned value is
-    /// only known to exceed it).
-    fn score<E: Estimator>(&self, estimator: &E, model: &E::Model, bound: f64) -> f64 {
+    /// The score of `model` over all data and its inliers (written to `inliers`), stopping once the score
+    /// exceeds `bound` (then the returned value is only known to exceed it and `inliers` is partial). One
+    /// pass over the data: the sum of the costs and the inlier indices of the same residuals.
+    fn score_collect<E: Estimator>(
+        &self,
+        estimator: &E,
+        model: &E::Model,
+        bound: f64,
+        inliers: &mut Vec<usize>,
+    ) -> f64 {
         let threshold_sq = self.options.max_error_px * self.options.max_error_px;
+        inliers.clear();
         let mut score = 0.0;
         for i in 0..estimator.num_data() {
-            score += self
-                .scoring
-                .cost(estimator.residual_sq(model, i), threshold_sq);
+            let r = estimator.residual_sq(model, i);
+            score += self.scoring.cost(r, threshold_sq);
+            if r <= threshold_sq {
+                inliers.push(i);
+            }
             if score > bound {
                 return score;
             }
         }
         score
-    }
-
-    fn collect_inliers<E: Estimator>(&self, estimator: &E, model: &E::Model, out: &mut Vec<usize>) {
-        let threshold_sq = self.options.max_error_px * self.options.max_error_px;
-        out.clear();
-        out.extend(
-            (0..estimator.num_data()).filter(|&i| estimator.residual_sq(model, i) <= threshold_sq),
-        );
     }
 
     /// Runs RANSAC on `estimator`'s data.
@@ -358,10 +360,11 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         let mut sample = vec![0usize; s];
         // Minimal solvers give at most 10 candidates (the 5-point); reserve once, reuse every trial.
         let mut candidates: Vec<E::Model> = Vec::with_capacity(16);
+        // Invariant: `inliers` holds the inliers of `best`; `scratch` those of the model being scored.
         let mut inliers: Vec<usize> = Vec::with_capacity(n);
+        let mut scratch: Vec<usize> = Vec::with_capacity(n);
         let mut best: Option<E::Model> = None;
         let mut best_score = f64::INFINITY;
-        let mut best_support = 0usize;
         let mut max_trials = opts.max_trials;
         let mut trial = 0;
         while trial < max_trials {
@@ -371,10 +374,11 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             estimator.solve_minimal(&sample, &mut candidates);
             let mut improved = false;
             for model in candidates.drain(..) {
-                let score = self.score(estimator, &model, best_score);
+                let score = self.score_collect(estimator, &model, best_score, &mut scratch);
                 if score < best_score {
                     best_score = score;
                     best = Some(model);
+                    std::mem::swap(&mut inliers, &mut scratch);
                     improved = true;
                 }
             }
@@ -384,38 +388,36 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             if opts.local_optimization
                 && let Some(model) = best.take()
             {
-                let (model, score, gained) =
-                    self.local_optimization(estimator, model, best_score, &mut inliers);
+                let (model, score, gained) = self.local_optimization(
+                    estimator,
+                    model,
+                    best_score,
+                    &mut inliers,
+                    &mut scratch,
+                );
                 best_score = score;
                 report.num_lo_improvements += usize::from(gained);
                 best = Some(model);
             }
-            if let Some(model) = &best {
-                self.collect_inliers(estimator, model, &mut inliers);
-                best_support = inliers.len();
-            }
-            let needed = required_trials(best_support as f64 / n as f64, s, opts.confidence);
+            let needed = required_trials(inliers.len() as f64 / n as f64, s, opts.confidence);
             max_trials = needed.max(opts.min_trials).min(opts.max_trials);
         }
         report.num_trials = trial;
         if opts.local_optimization
             && let Some(model) = &best
+            && inliers.len() > s
+            && let Some(refined) = estimator.refine_final(&inliers, model, opts.max_error_px)
         {
-            self.collect_inliers(estimator, model, &mut inliers);
-            if inliers.len() > s
-                && let Some(refined) = estimator.refine_final(&inliers, model, opts.max_error_px)
-            {
-                let refined_score =
-                    self.score(estimator, &refined, best_score * (1.0 + FINAL_REFINE_SLACK));
-                if refined_score <= best_score * (1.0 + FINAL_REFINE_SLACK) {
-                    best_score = refined_score;
-                    best = Some(refined);
-                    report.num_lo_improvements += 1;
-                }
+            let bound = best_score * (1.0 + FINAL_REFINE_SLACK);
+            let refined_score = self.score_collect(estimator, &refined, bound, &mut scratch);
+            if refined_score <= bound {
+                best_score = refined_score;
+                best = Some(refined);
+                std::mem::swap(&mut inliers, &mut scratch);
+                report.num_lo_improvements += 1;
             }
         }
         if let Some(model) = best {
-            self.collect_inliers(estimator, &model, &mut inliers);
             let enough =
                 inliers.len() >= s && inliers.len() as f64 >= opts.min_inlier_ratio * n as f64;
             if enough {
@@ -430,21 +432,22 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         report
     }
 
-    /// LO step: re-fit on the inliers while the score improves. Returns the best of the models seen, its score
-    /// and whether the step improved on `model`.
+    /// LO step: re-fit on the inliers while the score improves. `inliers` holds the inliers of `model` on
+    /// entry and those of the returned model on return. Returns the best of the models seen, its score and
+    /// whether the step improved on `model`.
     fn local_optimization<E: Estimator>(
         &self,
         estimator: &E,
         model: E::Model,
         score: f64,
         inliers: &mut Vec<usize>,
+        scratch: &mut Vec<usize>,
     ) -> (E::Model, f64, bool) {
         let s = estimator.sample_size();
         let mut best = model;
         let mut best_score = score;
         let mut gained = false;
         for _ in 0..self.options.lo_max_iterations {
-            self.collect_inliers(estimator, &best, inliers);
             // A non-minimal fit needs more data than the minimal sample to be over-determined.
             if inliers.len() <= s {
                 break;
@@ -452,19 +455,18 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             let Some(refit) = estimator.fit_nonminimal(inliers, &best) else {
                 break;
             };
-            let refit_score = self.score(estimator, &refit, best_score);
-            if refit_score < best_score {
-                let num_before = inliers.len();
-                best = refit;
-                best_score = refit_score;
-                gained = true;
-                // Another re-fit on the same inlier set would only polish the fit, which the final
-                // refinement does once; it pays only when the inlier set grew.
-                self.collect_inliers(estimator, &best, inliers);
-                if inliers.len() <= num_before {
-                    break;
-                }
-            } else {
+            let refit_score = self.score_collect(estimator, &refit, best_score, scratch);
+            if refit_score >= best_score {
+                break;
+            }
+            let grew = scratch.len() > inliers.len();
+            best = refit;
+            best_score = refit_score;
+            gained = true;
+            std::mem::swap(inliers, scratch);
+            // Another re-fit on the same inlier set would only polish the fit, which the final
+            // refinement does once; it pays only when the inlier set grew.
+            if !grew {
                 break;
             }
         }
