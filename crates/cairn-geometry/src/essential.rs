@@ -594,14 +594,15 @@ impl Problem<5> for EssentialProblem<'_> {
         let e = m.matrix();
         let f = self.px_per_unit;
         let mut normal = Normal9::new(self.loss);
-        for &i in self.indices {
+        let valid = normal.add_all(self.indices, |i| {
             let (r, mut g) = sampson_gradient(&e, &self.x1[i], &self.x2[i], 1.0, 1.0)?;
             for v in &mut g {
                 *v *= f;
             }
-            if !normal.add(&[g], &[r * f]) {
-                return None;
-            }
+            Some(([g], [r * f]))
+        });
+        if !valid {
+            return None;
         }
         let tx = cairn_core::rotation::skew(&m.t);
         let skew = cairn_core::rotation::skew;

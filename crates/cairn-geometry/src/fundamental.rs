@@ -436,7 +436,7 @@ impl Problem<7> for FundamentalProblem<'_> {
     fn linearize(&self, m: &RankTwo) -> Option<(SMatrix<f64, 7, 7>, SVector<f64, 7>, f64)> {
         let f = m.matrix();
         let mut normal = Normal9::new(self.loss);
-        for &i in self.data.indices {
+        let valid = normal.add_all(self.data.indices, |i| {
             let (r, g) = sampson_gradient(
                 &f,
                 &self.data.x1.get(i),
@@ -444,9 +444,10 @@ impl Problem<7> for FundamentalProblem<'_> {
                 self.a1,
                 self.a2,
             )?;
-            if !normal.add(&[g], &[r]) {
-                return None;
-            }
+            Some(([g], [r]))
+        });
+        if !valid {
+            return None;
         }
         let e = [Vector3::x(), Vector3::y(), Vector3::z()];
         let skew = |k: usize| cairn_core::rotation::skew(&e[k]);

@@ -299,7 +299,7 @@ impl Problem<8> for HomographyProblem<'_> {
     fn linearize(&self, h: &Matrix3<f64>) -> Option<(SMatrix<f64, 8, 8>, SVector<f64, 8>, f64)> {
         let hi = h.try_inverse()?;
         let mut normal = Normal9::new(self.loss);
-        for &i in self.data.indices {
+        let valid = normal.add_all(self.data.indices, |i| {
             let (p1, p2) = (self.data.x1.get(i), self.data.x2.get(i));
             let a = [p1.x, p1.y, 1.0];
             // Forward: q = Ĥ x1, r = (q₀/q₂ - x2) k2; ∂r₀/∂Ĥ₀ⱼ = k2 x1ⱼ/q₂, ∂r₀/∂Ĥ₂ⱼ = -k2 q₀ x1ⱼ/q₂².
@@ -334,9 +334,10 @@ impl Problem<8> for HomographyProblem<'_> {
                     g[3][3 * ii + j] = cy * qbv[j];
                 }
             }
-            if !normal.add(&g, &r) {
-                return None;
-            }
+            Some((g, r))
+        });
+        if !valid {
+            return None;
         }
         let mut sel = SMatrix::<f64, 9, 8>::zeros();
         for (k, &i) in self.free.iter().enumerate() {

@@ -52,25 +52,53 @@ impl Normal9 {
         }
     }
 
-    /// Adds one datum of `K` residuals `r` (px) with gradients `g[k] = ∂r[k]/∂M` under the loss of its
-    /// squared norm; returns false for a non-finite residual.
+    /// Adds the data `indices`, datum `i` giving `K` residuals (px) with their gradients `g[k] = ∂r[k]/∂M`
+    /// (`None`: invalid), under the loss of the residuals' squared norm; returns false for an invalid or
+    /// non-finite datum.
+    ///
+    /// In chunks of eight: first the residuals, gradients and weights of the chunk (each datum a chain of
+    /// square roots and divisions, independent across data), then their rank-one updates. Interleaved per
+    /// datum, the long update of one datum would keep the processor from overlapping the next one's chain.
     #[inline]
-    pub(crate) fn add<const K: usize>(&mut self, g: &[[f64; 9]; K], r: &[f64; K]) -> bool {
-        let r2: f64 = r.iter().map(|v| v * v).sum();
-        if !r2.is_finite() {
-            return false;
+    pub(crate) fn add_all<const K: usize>(
+        &mut self,
+        indices: &[usize],
+        datum: impl Fn(usize) -> Option<([[f64; 9]; K], [f64; K])>,
+    ) -> bool {
+        const CHUNK: usize = 8;
+        let mut buf = [([[0.0; 9]; K], [0.0; K], 0.0, 0.0); CHUNK];
+        for chunk in indices.chunks(CHUNK) {
+            for (slot, &i) in buf.iter_mut().zip(chunk) {
+                let Some((g, r)) = datum(i) else {
+                    return false;
+                };
+                let r2: f64 = r.iter().map(|v| v * v).sum();
+                if !r2.is_finite() {
+                    return false;
+                }
+                let w = self.cost.add(r2);
+                // One residual per datum (F, E): the curvature of the loss along the residual,
+                // `ρ' + 2 ρ'' r²` (Triggs et al. 2000, "Bundle adjustment — a modern synthesis", §4.3), in
+                // the Hessian instead of the IRLS weight `ρ'` alone: a Newton step for the loss, which
+                // converges in fewer iterations. Kept at least a tenth of `ρ'` where the loss is concave
+                // (beyond its scale). The gradient, and so the optimum, is unchanged.
+                let wh = if K == 1 {
+                    (w + self.cost.second_derivative(r2) * 2.0 * r2).max(0.1 * w)
+                } else {
+                    w
+                };
+                *slot = (g, r, w, wh);
+            }
+            for (g, r, w, wh) in &buf[..chunk.len()] {
+                self.accumulate(g, r, *w, *wh);
+            }
         }
-        let w = self.cost.add(r2);
-        // One residual per datum (F, E): the curvature of the loss along the residual, `ρ' + 2 ρ'' r²`
-        // (Triggs et al. 2000, "Bundle adjustment — a modern synthesis", §4.3), in the Hessian instead of
-        // the IRLS weight `ρ'` alone: a Newton step for the loss, which converges in fewer iterations. Kept
-        // at least a tenth of `ρ'` where the loss is concave (beyond its scale). The gradient, and so the
-        // optimum, is unchanged.
-        let wh = if K == 1 {
-            (w + self.cost.second_derivative(r2) * 2.0 * r2).max(0.1 * w)
-        } else {
-            w
-        };
+        true
+    }
+
+    /// The rank-one updates of one datum: Hessian weight `wh`, gradient weight `w`.
+    #[inline]
+    fn accumulate<const K: usize>(&mut self, g: &[[f64; 9]; K], r: &[f64; K], w: f64, wh: f64) {
         for k in 0..K {
             let gk = &g[k];
             let wr = w * r[k];
@@ -84,7 +112,6 @@ impl Normal9 {
                 at += 9 - row;
             }
         }
-        true
     }
 
     /// The robust cost of the data added so far.
