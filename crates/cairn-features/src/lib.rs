@@ -7,6 +7,7 @@
 //! - [`pairs`]: exhaustive, sequential and listed pair selection.
 //! - [`pipeline`]: a folder of images into a database, and the database's pairs matched.
 //! - [`verify`]: geometric verification of matched pairs (E or F, and H, from `cairn-geometry`).
+//! - [`exif`]: the EXIF focal-length tags of JPEG files, for the camera prior.
 //! - [`database`]: the features and matches database in COLMAP's SQLite schema.
 //!
 //! Keypoints are in the input image's pixels with COLMAP's convention: the image corner is (0, 0) and the
@@ -14,6 +15,7 @@
 
 pub mod database;
 pub mod error;
+pub mod exif;
 pub mod image;
 pub mod matching;
 pub mod pairs;

@@ -9,6 +9,7 @@ use rayon::prelude::*;
 
 use crate::FeaturesError;
 use crate::database::Database;
+use crate::exif::{ExifFocal, read_exif_focal};
 use crate::matching::{DescriptorMatrix, MatchOptions, match_descriptors};
 use crate::pairs::PairSelection;
 use crate::sift::{Features, SiftOptions, extract_sift_file};
@@ -20,8 +21,9 @@ pub const IMAGE_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "pgm", "ppm", "pnm
 #[derive(Debug, Clone)]
 pub struct CameraOptions {
     pub model: CameraModel,
-    /// Parameters in COLMAP's order for `model`; `None` uses a prior: focal length 1.2 · max(width, height)
-    /// (COLMAP's default when EXIF has none), principal point at the centre, no distortion.
+    /// Parameters in COLMAP's order for `model`; `None` uses a prior: the EXIF focal length when the file
+    /// has one (then marked `prior_focal_length`, as COLMAP does; see [`crate::exif`]), else 1.2 ·
+    /// max(width, height) (COLMAP's default), principal point at the centre, no distortion.
     pub params: Option<Vec<f64>>,
     /// One camera shared by every image (needs equal image sizes).
     pub single_camera: bool,
@@ -42,6 +44,8 @@ impl Default for CameraOptions {
 pub struct ExtractReport {
     pub images: usize,
     pub keypoints: usize,
+    /// Images whose camera focal length came from EXIF.
+    pub exif_focal: usize,
     /// Images already in the database, left as they were.
     pub skipped_existing: usize,
     /// Files without an image extension.
@@ -111,12 +115,15 @@ pub fn extract_folder(
     let chunk = 2 * rayon::current_num_threads().max(1);
     let mut done = 0;
     for batch in todo.chunks(chunk) {
-        let results: Vec<Result<Features, FeaturesError>> = batch
+        let results: Vec<(Result<Features, FeaturesError>, Option<ExifFocal>)> = batch
             .par_iter()
-            .map(|(_, p)| extract_sift_file(p, sift))
+            .map(|(_, p)| {
+                let exif = cams.params.is_none().then(|| read_exif_focal(p)).flatten();
+                (extract_sift_file(p, sift), exif)
+            })
             .collect();
         db.transaction(|db| {
-            for ((name, _), res) in batch.iter().zip(results) {
+            for ((name, _), (res, exif)) in batch.iter().zip(results) {
                 done += 1;
                 progress(done, total);
                 let f = match res {
@@ -140,6 +147,7 @@ pub fn extract_folder(
                         id
                     }
                     _ => {
+                        let exif_focal = exif.and_then(|e| e.focal_px(f.width, f.height, None));
                         let params = match &cams.params {
                             Some(p) => {
                                 cams.model.validate_params(p).map_err(|e| {
@@ -151,17 +159,20 @@ pub fn extract_folder(
                                 p.clone()
                             }
                             None => cams.model.default_params(
-                                1.2 * f.width.max(f.height) as f64,
+                                exif_focal.unwrap_or(1.2 * f.width.max(f.height) as f64),
                                 f.width as u64,
                                 f.height as u64,
                             ),
                         };
+                        if cams.params.is_none() && exif_focal.is_some() {
+                            report.exif_focal += 1;
+                        }
                         let id = db.add_camera(
                             cams.model.colmap_id(),
                             f.width as u64,
                             f.height as u64,
                             &params,
-                            cams.params.is_some(),
+                            cams.params.is_some() || exif_focal.is_some(),
                         )?;
                         shared_camera = Some((id, f.width, f.height));
                         id

@@ -1,0 +1,96 @@
+//! EXIF focal lengths of the real photos in `../shared/data` (skipped when the data is absent).
+
+use cairn_features::exif::read_exif_focal;
+use cairn_testkit::data::dataset;
+
+fn first_jpeg(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+        })
+        .collect();
+    files.sort();
+    files.remove(0)
+}
+
+#[test]
+fn exif_of_the_real_photos() {
+    for name in [
+        "sceaux-castle/images",
+        "strecha-herzjesu-P8/images",
+        "balbianello/images",
+    ] {
+        let Some(dir) = dataset(name) else {
+            eprintln!("skipped: {name} is not in the data folder");
+            continue;
+        };
+        let path = first_jpeg(&dir);
+        let e = read_exif_focal(&path);
+        let (w, h) = image::image_dimensions(&path).unwrap();
+        let f = e
+            .as_ref()
+            .and_then(|e| e.focal_px(w as usize, h as usize, None));
+        eprintln!("{}: {w}x{h} {e:?} -> {f:?}", path.display());
+        match name {
+            // Kodak Z612: FocalLengthIn35mmFilm 35 → 35 / 43.27 · diagonal. (5.85 mm on its 1/2.5"
+            // sensor, 5.76 mm wide, would give 2876 px.)
+            "sceaux-castle/images" => {
+                let f = f.expect("sceaux-castle has a 35 mm equivalent focal length");
+                assert!(
+                    (f - 35.0 / 43.27 * (2832f64.hypot(2128.0))).abs() < 1e-6,
+                    "{f}"
+                );
+            }
+            // Strecha's photos carry no EXIF.
+            "strecha-herzjesu-P8/images" => assert_eq!(f, None),
+            // 640 px resized copies that kept the original's focal-plane resolution: dropped.
+            _ => assert_eq!(f, None),
+        }
+    }
+}
+
+#[test]
+fn extraction_takes_the_exif_focal_length_as_a_known_prior() {
+    let Some(dir) = dataset("sceaux-castle/images") else {
+        eprintln!("skipped: sceaux-castle is not in the data folder");
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let photo = first_jpeg(&dir);
+    std::fs::copy(&photo, images.join("castle.jpg")).unwrap();
+    // A PNG has no EXIF: the default prior, not marked as known.
+    image::GrayImage::from_fn(96, 80, |x, y| {
+        image::Luma([((x / 8 + y / 8) % 2 * 200) as u8])
+    })
+    .save(images.join("checker.png"))
+    .unwrap();
+    let mut db = cairn_features::Database::open(&tmp.path().join("db.db")).unwrap();
+    let sift = cairn_features::SiftOptions {
+        max_image_size: 640,
+        ..Default::default()
+    };
+    let r =
+        cairn_features::extract_folder(&images, &mut db, &sift, &Default::default(), &|_, _| {})
+            .unwrap();
+    assert_eq!((r.images, r.exif_focal), (2, 1));
+    let cams = db.cameras().unwrap();
+    let castle = cams
+        .iter()
+        .find(|c| c.width == 2832)
+        .expect("full-size camera");
+    assert!(castle.prior_focal_length);
+    let want = 35.0 / 43.27 * 2832f64.hypot(2128.0);
+    assert!(
+        (castle.params[0] - want).abs() < 1e-6,
+        "{:?}",
+        castle.params
+    );
+    let checker = cams.iter().find(|c| c.width == 96).unwrap();
+    assert!(!checker.prior_focal_length);
+    assert!((checker.params[0] - 1.2 * 96.0).abs() < 1e-9);
+}
