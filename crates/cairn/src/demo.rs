@@ -1,8 +1,9 @@
 //! `cairn demo`: the first command a new user runs.
 //!
-//! Today it builds a seeded synthetic scene, writes it as a COLMAP model, a coloured PLY and a summary,
-//! reads the model back and checks it against the truth. As the pipeline grows, the same command will
-//! reconstruct the scene from its observations and report the error against the truth.
+//! It builds a seeded synthetic scene (cameras, points, noisy keypoints), writes the truth as a COLMAP
+//! model, reconstructs the scene from its keypoint correspondences with the incremental mapper (the
+//! intrinsics given, as with `cairn reconstruct --camera-params`), writes that model, a coloured PLY and a
+//! summary, reads both back and reports the reconstruction's error against the truth.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -13,13 +14,14 @@ use cairn_io::colmap::{ModelFormat, read_model, write_model};
 use cairn_io::ply::{PlyOptions, PointCloud, write_ply};
 use cairn_io::write_atomic;
 use cairn_scene::ModelStats;
-use cairn_testkit::{CameraLayout, SceneConfig, SyntheticScene, compare};
+use cairn_sfm::{InputImage, Mapper, MapperOptions, MatchGraph, PairInput};
+use cairn_testkit::{CameraLayout, Comparison, SceneConfig, SyntheticScene, compare};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
 #[derive(Args)]
 pub struct DemoArgs {
-    /// Output folder (a COLMAP-style workspace: sparse/0, report/).
+    /// Output folder: `truth/` (the synthetic scene), `sparse/0` (its reconstruction), `report/`.
     #[arg(long, default_value = "cairn-demo")]
     out: PathBuf,
     /// Seed of every random choice: the same seed gives the same scene.
@@ -38,6 +40,10 @@ pub struct DemoArgs {
     /// Standard deviation of the Gaussian noise on the keypoints, in pixels.
     #[arg(long, default_value_t = 0.5)]
     noise_px: f64,
+    /// Each image is matched with the images up to this many places away in camera order (around the
+    /// ring for `--layout ring`), as a sequential matcher would pair photos taken one after another.
+    #[arg(long, default_value_t = 4)]
+    overlap: usize,
     /// Also write the model as text (.txt beside the .bin).
     #[arg(long)]
     text: bool,
@@ -55,13 +61,61 @@ enum Layout {
 struct Summary {
     seed: u64,
     config: SceneConfig,
+    /// The reconstructed model, as read back from `sparse/0`.
     stats: ModelStats,
     /// Mean reprojection error of the true model against the noisy keypoints, in pixels.
     mean_reprojection_error_px: f64,
-    /// Errors of the model read back from disk against the truth, after Sim(3) alignment.
+    /// Errors of the true model read back from disk against the truth in memory, after Sim(3) alignment.
     read_back_max_rotation_error_deg: f64,
     read_back_max_relative_center_error: f64,
+    /// The reconstruction against the truth, after Sim(3) alignment.
+    reconstruction: Comparison,
+    reconstruction_seconds: f64,
     seconds: f64,
+}
+
+/// The mapper's input from the scene's observations: the pairs of images at most `overlap` apart in
+/// camera order (`ring`: around the ring) that share points, with their keypoint correspondences (noisy, as
+/// a matcher would give them).
+fn match_graph(scene: &SyntheticScene, overlap: usize, ring: bool) -> MatchGraph {
+    let n = scene.images.len();
+    let order: std::collections::HashMap<cairn_core::ImageId, usize> = scene
+        .images
+        .iter()
+        .enumerate()
+        .map(|(k, i)| (i.id, k))
+        .collect();
+    let near = |a: &cairn_core::ImageId, b: &cairn_core::ImageId| {
+        let d = order[a].abs_diff(order[b]);
+        (if ring { d.min(n - d) } else { d }) <= overlap
+    };
+    MatchGraph {
+        cameras: scene.cameras.clone(),
+        images: scene
+            .images
+            .iter()
+            .map(|i| InputImage {
+                id: i.id,
+                name: i.name.clone(),
+                camera_id: i.camera_id,
+                keypoints: i.keypoints.iter().map(|k| k.xy).collect(),
+                colors: Vec::new(),
+            })
+            .collect(),
+        pairs: scene
+            .correspondences_by_pair()
+            .into_iter()
+            .filter(|((a, b), _)| near(a, b))
+            .map(|((a, b), cs)| PairInput {
+                image_a: a,
+                image_b: b,
+                matches: cs
+                    .iter()
+                    .map(|c| (c.point2d_idx_a, c.point2d_idx_b))
+                    .collect(),
+            })
+            .collect(),
+    }
 }
 
 /// Mild, realistic distortion for each model, every extra parameter non-zero, so the demo (and the
@@ -111,26 +165,52 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mut rec = scene.truth.clone();
     let mean_reproj = rec.update_reprojection_errors();
 
-    let sparse = args.out.join("sparse/0");
-    write_model(&rec, &sparse, ModelFormat::Binary)?;
-    if args.text {
-        write_model(&rec, &sparse, ModelFormat::Text)?;
-    }
-    let ply = sparse.join("points.ply");
-    write_ply(
-        &ply,
-        &PointCloud::from_reconstruction(&rec),
-        PlyOptions::default(),
-    )?;
-
+    let truth_dir = args.out.join("truth");
+    write_model(&rec, &truth_dir, ModelFormat::Binary)?;
     // What a user's tools will read: the files, not the in-memory model.
-    let back = read_model(&sparse).context("reading the written model back")?;
+    let back = read_model(&truth_dir).context("reading the written model back")?;
     let cmp = compare(&back, &scene.truth).context("comparing the written model with the truth")?;
     if cmp.num_missing > 0 {
         bail!("{} images were lost writing the model", cmp.num_missing);
     }
 
-    let stats = ModelStats::of(&back);
+    let t = Instant::now();
+    let mapper = Mapper::new(MapperOptions {
+        seed: args.seed,
+        ..MapperOptions::default()
+    })?;
+    let out = mapper
+        .run(&match_graph(
+            &scene,
+            args.overlap.max(1),
+            matches!(args.layout, Layout::Ring),
+        ))
+        .context("reconstructing the scene")?;
+    let reconstruction_seconds = t.elapsed().as_secs_f64();
+    if out.reconstruction.num_reg_images() < 2 {
+        bail!(
+            "the mapper registered {} of {} images: {:?}",
+            out.reconstruction.num_reg_images(),
+            scene.images.len(),
+            out.summary.unregistered_images
+        );
+    }
+    let sparse = args.out.join("sparse/0");
+    write_model(&out.reconstruction, &sparse, ModelFormat::Binary)?;
+    if args.text {
+        write_model(&out.reconstruction, &sparse, ModelFormat::Text)?;
+    }
+    let ply = sparse.join("points.ply");
+    write_ply(
+        &ply,
+        &PointCloud::from_reconstruction(&out.reconstruction),
+        PlyOptions::default(),
+    )?;
+    let rec_back = read_model(&sparse).context("reading the reconstruction back")?;
+    let rec_cmp =
+        compare(&rec_back, &scene.truth).context("comparing the reconstruction with the truth")?;
+
+    let stats = ModelStats::of(&rec_back);
     let summary = Summary {
         seed: args.seed,
         config,
@@ -138,6 +218,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         mean_reprojection_error_px: mean_reproj,
         read_back_max_rotation_error_deg: cmp.max_rotation_error_deg,
         read_back_max_relative_center_error: cmp.max_relative_center_error,
+        reconstruction: rec_cmp.clone(),
+        reconstruction_seconds,
         seconds: start.elapsed().as_secs_f64(),
     };
     let report = args.out.join("report");
@@ -162,11 +244,19 @@ pub fn run(args: DemoArgs) -> Result<()> {
         args.noise_px * std::f64::consts::FRAC_PI_2.sqrt()
     );
     println!(
-        "Model read back from disk vs truth: rotation error max {:.2e}°, centre error max {:.2e} of the scene",
-        cmp.max_rotation_error_deg, cmp.max_relative_center_error
+        "Reconstructed from the keypoints in {:.2} s: {}/{} images registered; after Sim(3) alignment \
+         rotation error median {:.3}°, max {:.3}°, centre error median {:.2e}, max {:.2e} of the scene",
+        reconstruction_seconds,
+        rec_cmp.num_common,
+        rec_cmp.num_common + rec_cmp.num_missing,
+        rec_cmp.median_rotation_error_deg,
+        rec_cmp.max_rotation_error_deg,
+        rec_cmp.median_relative_center_error,
+        rec_cmp.max_relative_center_error
     );
     println!(
-        "Wrote {} (COLMAP model), {} and {}",
+        "Wrote {} (the truth), {} (the reconstruction), {} and {}",
+        truth_dir.display(),
         sparse.display(),
         ply.display(),
         summary_path.display()

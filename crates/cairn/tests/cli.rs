@@ -66,6 +66,12 @@ fn demo_writes_a_model_that_reads_back() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report/summary.json")).unwrap())
             .unwrap();
     assert_eq!(summary["stats"]["registered_images"], 8);
+    // The scene reconstructed from its noisy keypoints, against the truth.
+    let r = &summary["reconstruction"];
+    assert_eq!(r["num_missing"], 0, "{r}");
+    assert!(r["max_rotation_error_deg"].as_f64().unwrap() < 0.2, "{r}");
+    assert!(r["max_relative_center_error"].as_f64().unwrap() < 1e-2, "{r}");
+    assert!(out.join("truth/images.bin").is_file());
     // The true model's error against keypoints with 0.5 px Gaussian noise is about 0.5·√(π/2) ≈ 0.63 px.
     let err = summary["mean_reprojection_error_px"].as_f64().unwrap();
     assert!((0.5..0.75).contains(&err), "{err}");
