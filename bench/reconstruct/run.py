@@ -17,6 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
+# COLMAP logs every image and registration through glog: warnings and errors only.
+os.environ.setdefault("GLOG_minloglevel", "1")
+
 ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("CAIRN_DATA", ROOT.parent / "shared/data"))
 CAIRN = ROOT / "target/release/cairn"
