@@ -315,6 +315,22 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         &self.options
     }
 
+    /// The score of `model` over all data, stopping once it exceeds `bound` (then the returned value is
+    /// only known to exceed it).
+    fn score<E: Estimator>(&self, estimator: &E, model: &E::Model, bound: f64) -> f64 {
+        let threshold_sq = self.options.max_error_px * self.options.max_error_px;
+        let mut score = 0.0;
+        for i in 0..estimator.num_data() {
+            score += self
+                .scoring
+                .cost(estimator.residual_sq(model, i), threshold_sq);
+            if score > bound {
+                return score;
+            }
+        }
+        score
+    }
+
     /// The score of `model` over all data and its inliers (written to `inliers`), stopping once the score
     /// exceeds `bound` (then the returned value is only known to exceed it and `inliers` is partial). One
     /// pass over the data: the sum of the costs and the inlier indices of the same residuals.
@@ -374,16 +390,19 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             estimator.solve_minimal(&sample, &mut candidates);
             let mut improved = false;
             for model in candidates.drain(..) {
-                let score = self.score_collect(estimator, &model, best_score, &mut scratch);
+                // Most candidates lose, most of them early: the score alone, without the inlier indices.
+                let score = self.score(estimator, &model, best_score);
                 if score < best_score {
                     best_score = score;
                     best = Some(model);
-                    std::mem::swap(&mut inliers, &mut scratch);
                     improved = true;
                 }
             }
             if !improved {
                 continue;
+            }
+            if let Some(model) = &best {
+                self.score_collect(estimator, model, f64::INFINITY, &mut inliers);
             }
             if opts.local_optimization
                 && let Some(model) = best.take()
