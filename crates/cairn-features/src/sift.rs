@@ -180,9 +180,22 @@ pub fn extract_sift_file(path: &Path, opts: &SiftOptions) -> Result<Features, Fe
     extract_sift(&img, opts)
 }
 
+/// Images with at least this many pixels (after `max_image_size`) first try the pyramid without the
+/// up-sampled octave; see [`extract_sift`].
+const SKIP_UPSAMPLED_MIN_PIXELS: usize = 1 << 21;
+
 /// Extracts SIFT features from a grey image with intensities in [0, 1]. Deterministic: the same image and
 /// options give the same features in the same order, whatever the number of threads.
 pub fn extract_sift(img: &GrayImage, opts: &SiftOptions) -> Result<Features, FeaturesError> {
+    extract(img, opts, true)
+}
+
+/// [`extract_sift`], with the shortcut past the up-sampled octave allowed or not (tests compare both).
+fn extract(
+    img: &GrayImage,
+    opts: &SiftOptions,
+    allow_skip_upsampled: bool,
+) -> Result<Features, FeaturesError> {
     opts.validate()?;
     let (w0, h0) = (img.width, img.height);
     let longest = w0.max(h0);
@@ -201,12 +214,34 @@ pub fn extract_sift(img: &GrayImage, opts: &SiftOptions) -> Result<Features, Fea
     let sy = h0 as f32 / work.height as f32;
 
     let ss = opts.scale_space();
-    let octaves = build_octaves(work, &ss);
-    let mut cands: Vec<Candidate> = octaves
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(oi, oct)| detect_octave(oct, oi, &ss, opts))
-        .collect();
+    let detect = |ss: &ScaleSpace| {
+        let octaves = build_octaves(work, ss);
+        let cands: Vec<Candidate> = octaves
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(oi, oct)| detect_octave(oct, oi, ss, opts))
+            .collect();
+        (octaves, cands)
+    };
+    // Features of an up-sampled octave are all smaller than those of the octaves above it, so when the
+    // octaves from 0 up already give `max_num_features`, keeping the largest scales drops every one of them:
+    // large photos skip the up-sampled octave, which costs four times the rest of the pyramid.
+    let from_octave_0 = (allow_skip_upsampled
+        && ss.first_octave < 0
+        && work.width * work.height >= SKIP_UPSAMPLED_MIN_PIXELS)
+        .then(|| {
+            let top = ss.first_octave + ss.num_octaves as i32;
+            detect(&ScaleSpace {
+                first_octave: 0,
+                num_octaves: top.max(1) as usize,
+                ..ss
+            })
+        })
+        .filter(|(_, cands)| cands.len() >= opts.max_num_features);
+    let (octaves, mut cands) = match from_octave_0 {
+        Some(found) => found,
+        None => detect(&ss),
+    };
     // Keep the largest scales (COLMAP's rule); ties broken by position so the result is deterministic.
     if cands.len() > opts.max_num_features {
         cands.sort_by(|a, b| {
@@ -784,6 +819,48 @@ fn normalize_and_quantize(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn large_images_skip_the_upsampled_octave_and_keep_the_same_features() {
+        // A textured image of 2.3 MP: blurred seeded noise, features at many scales.
+        let (w, h) = (1600, 1440);
+        let mut state = 12345u64;
+        let noise: Vec<f32> = (0..w * h)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect();
+        let img = GrayImage::from_vec(w, h, noise).unwrap();
+        let img = crate::pyramid::gaussian_blur(&img, 2.0);
+        let opts = SiftOptions {
+            max_num_features: 1500,
+            ..SiftOptions::default()
+        };
+        let fast = extract(&img, &opts, true).unwrap();
+        let full = extract(&img, &opts, false).unwrap();
+        assert!(fast.len() >= 1500 && full.len() >= 1500);
+        // Octave 0 comes from the input directly rather than from the up-sampled octave: the same
+        // keypoints, up to small shifts of the interpolated extrema.
+        let close = fast
+            .keypoints
+            .iter()
+            .filter(|a| {
+                full.keypoints.iter().any(|b| {
+                    (a.x - b.x).abs() < 0.3
+                        && (a.y - b.y).abs() < 0.3
+                        && (a.scale / b.scale - 1.0).abs() < 0.05
+                })
+            })
+            .count();
+        assert!(
+            close as f64 >= 0.9 * fast.len() as f64,
+            "{close} of {} keypoints also in the full pyramid",
+            fast.len()
+        );
+    }
 
     #[test]
     fn fast_atan2_matches_std() {
