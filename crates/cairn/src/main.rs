@@ -3,6 +3,7 @@
 mod ba;
 mod demo;
 mod evaluate;
+mod features;
 mod model;
 mod nerf;
 mod reconstruct;
@@ -39,6 +40,10 @@ enum Command {
         #[command(subcommand)]
         command: nerf::NerfCommand,
     },
+    /// SIFT features of a folder of images into a COLMAP features database.
+    Features(features::FeaturesArgs),
+    /// Match a features database's images and verify the matches geometrically.
+    Match(features::MatchArgs),
     /// Photos to cameras and a sparse cloud: features, matching, verification, mapping.
     Reconstruct(reconstruct::ReconstructArgs),
     /// A model against ground-truth cameras: registered images, pose errors, relative-pose AUC.
@@ -57,6 +62,8 @@ fn main() {
         Command::Model { command } => model::run(command),
         Command::Demo(args) => demo::run(args),
         Command::Sfm(args) => sfm::run(args),
+        Command::Features(args) => features::run_features(args),
+        Command::Match(args) => features::run_match(args),
         Command::Reconstruct(args) => reconstruct::run(args),
         Command::Evaluate(args) => evaluate::run(args),
         Command::Nerf { command } => nerf::run(command),
