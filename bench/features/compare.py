@@ -14,6 +14,8 @@ import argparse, json, os, subprocess, sys, tempfile, time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+# The build folder cargo uses (CARGO_TARGET_DIR when set).
+TARGET = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
 VENV = ROOT / "bench/features/.venv"
 OPENCV = "opencv-python-headless==4.12.0.88"
 
@@ -40,7 +42,7 @@ def main():
         subprocess.run(["cargo", "build", "-q", "-p", "cairn-features", "--release", "--example", "oxford"],
                        cwd=ROOT, check=True)
         env = dict(os.environ, CAIRN_DUMP=dump)
-        subprocess.run([str(ROOT / "target/release/examples/oxford"), a.data, *a.seqs], cwd=ROOT, env=env,
+        subprocess.run([str(TARGET / "release/examples/oxford"), a.data, *a.seqs], cwd=ROOT, env=env,
                        check=True, stdout=subprocess.DEVNULL)
         os.execv(str(py), [str(py), __file__, "--inner", "--dump", dump, "--data", a.data, "--seqs", *a.seqs])
     run(a)

@@ -5,10 +5,12 @@ Cairn wrote (does COLMAP read it, and how many images does it register?).
 
 Usage (from the repository root):  python3 bench/features/temple.py
 """
-import re, subprocess, tempfile, time
+import os, re, subprocess, tempfile, time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+# The build folder cargo uses (CARGO_TARGET_DIR when set).
+TARGET = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
 IMAGES = ROOT.parent / "shared/data/middlebury-templeRing"
 
 
@@ -18,7 +20,7 @@ def main():
     subprocess.run(["cargo", "build", "-q", "-p", "cairn-features", "--release", "--example", "colmap_db"],
                    cwd=ROOT, check=True)
     cairn_db = out / "cairn.db"
-    r = subprocess.run([str(ROOT / "target/release/examples/colmap_db"), str(IMAGES), str(cairn_db)],
+    r = subprocess.run([str(TARGET / "release/examples/colmap_db"), str(IMAGES), str(cairn_db)],
                        capture_output=True, text=True, check=True)
     print(r.stdout.strip())
     cairn_extract = float(re.search(r"features: .* ([0-9.]+) s \(", r.stdout).group(1))
