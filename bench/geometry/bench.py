@@ -8,6 +8,7 @@ usage: bench.py PROBLEMS CAIRN_RESULTS [--reps N]
 import argparse
 import math
 import statistics
+import subprocess
 import time
 
 import cv2
@@ -196,26 +197,40 @@ def accuracy(p, model, mask):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("problems")
-    ap.add_argument("cairn")
+    ap.add_argument("cairn", help="Cairn's results (with --bin: the prefix of the file each round writes)")
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--bin", help="Cairn's bench_geometry binary: run before each round's library calls")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="time everything this many times, interleaved; keep each problem's fastest round")
     a = ap.parse_args()
     settings, problems = parse_problems(a.problems)
-    cairn = parse_cairn(a.cairn)
+    # On a shared machine the load changes over a run: Cairn (a few seconds for all problems) and the two
+    # libraries (about a minute) are timed in alternating rounds, and each problem keeps its fastest round
+    # for each library, the best estimate of its time without the other processes.
+    cairn_rounds, lib_rounds = [], []
+    for r in range(a.rounds):
+        path = a.cairn
+        if a.bin:
+            path = f"{a.cairn}.{r}"
+            subprocess.run([a.bin, "run", a.problems, path, str(a.reps)], check=True,
+                           stderr=subprocess.DEVNULL)
+        cairn_rounds.append(parse_cairn(path))
+        lib_rounds.append({p["id"]: {"OpenCV": run_opencv(p, settings, a.reps),
+                                     "PoseLib": run_poselib(p, settings, a.reps)} for p in problems})
     results = {}  # (kind, outliers, lib) -> list of (acc, f1, ms)
     for p in problems:
-        c = cairn[p["id"]]
-        entries = {
-            "Cairn": (c["ms"], cairn_model(p, c), c["mask"]),
-            "OpenCV": run_opencv(p, settings, a.reps),
-            "PoseLib": run_poselib(p, settings, a.reps),
-        }
+        c = cairn_rounds[0][p["id"]]
+        entries = {"Cairn": (min(cr[p["id"]]["ms"] for cr in cairn_rounds), cairn_model(p, c), c["mask"])}
+        for lib in ["OpenCV", "PoseLib"]:
+            first = lib_rounds[0][p["id"]][lib]
+            entries[lib] = (min(lr[p["id"]][lib][0] for lr in lib_rounds), first[1], first[2])
         for lib, (ms, model, mask) in entries.items():
             results.setdefault((p["kind"], p["outliers"], lib), []).append(
                 (accuracy(p, model, mask), f1(mask, p["truth_inlier"]), ms)
             )
     names = {"F": "findFundamentalMat / F 8-pt", "E": "findEssentialMat / E 5-pt", "H": "findHomography / H 4-pt", "PNP": "solvePnPRansac / P3P"}
     print(f"threshold {settings['max_error_px']} px, confidence {settings['confidence']}, max 10000 trials, "
-          f"min 0 trials, {len(problems)} problems, median of {a.reps} calls each; OpenCV {cv2.__version__} (1 thread), PoseLib {poselib.__version__}")
+          f"min 0 trials, {len(problems)} problems, median of {a.reps} calls each, fastest of {a.rounds} rounds; OpenCV {cv2.__version__} (1 thread), PoseLib {poselib.__version__}")
     print(f"{'estimator':30} {'outl':>5} {'library':8} {'accuracy':>12} {'F1':>7} {'ms/call':>9} {'Cairn/lib':>10}")
     for kind in ["F", "E", "H", "PNP"]:
         for outl in sorted({k[1] for k in results if k[0] == kind}):

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Cairn vs OpenCV vs PoseLib on the same seeded synthetic problems (see README.md).
-# Usage: bench/geometry/run.sh          (REPS=5 by default; BENCH_OUT to choose the output folder)
+# Usage: bench/geometry/run.sh          (REPS=5 calls per problem, ROUNDS=3 interleaved rounds by default;
+#                                        BENCH_OUT to choose the output folder)
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
 venv="$here/.venv"
 reps="${REPS:-5}"
+rounds="${ROUNDS:-3}"
 out="${BENCH_OUT:-$here/out}"
 mkdir -p "$out"
 if [ ! -x "$venv/bin/python" ]; then
@@ -16,5 +18,5 @@ cd "$root"
 cargo build --release -p cairn-geometry --example bench_geometry
 bin="${CARGO_TARGET_DIR:-$root/target}/release/examples/bench_geometry"
 "$bin" export "$out/problems.txt"
-"$bin" run "$out/problems.txt" "$out/cairn.txt" "$reps"
-"$venv/bin/python" "$here/bench.py" "$out/problems.txt" "$out/cairn.txt" --reps "$reps" | tee "$out/table.txt"
+"$venv/bin/python" "$here/bench.py" "$out/problems.txt" "$out/cairn.txt" --reps "$reps" \
+    --bin "$bin" --rounds "$rounds" | tee "$out/table.txt"

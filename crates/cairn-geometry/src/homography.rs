@@ -12,7 +12,7 @@ use crate::linalg::{
     normalized_matches, null_space9, sorted_eigen9, unit_frobenius,
 };
 use crate::lm::{Normal9, Problem, RefineOptions, minimize};
-use crate::ransac::{Estimator, final_loss};
+use crate::ransac::Estimator;
 use nalgebra::{SMatrix, SVector};
 
 /// A homography with its inverse, so that the symmetric transfer error costs no inversion per datum.
@@ -224,19 +224,12 @@ impl Estimator for HomographyEstimator<'_> {
         self.fit(inliers)
     }
 
+    /// Least squares, also for the final model: a wrong match falls within the threshold of a homography
+    /// only by chance in two dimensions (about `π t² / (w h)`, 4·10⁻⁵ at 2 px in 640 × 480), against one
+    /// dimension for an epipolar line, so the inliers hold almost no outliers for a robust loss to discount,
+    /// and least squares is the maximum-likelihood fit of Gaussian noise.
     fn refine(&self, inliers: &[usize], model: &Homography) -> Option<Homography> {
         self.refine_with(inliers, model, Loss::Trivial)
-    }
-
-    fn refine_final(
-        &self,
-        inliers: &[usize],
-        model: &Homography,
-        max_error_px: f64,
-    ) -> Option<Homography> {
-        // The symmetric transfer error has two degrees of freedom per direction, against the one of the
-        // Sampson error: its typical inlier residual is larger, and so is the scale (the full threshold).
-        self.refine_with(inliers, model, final_loss(2.0 * max_error_px))
     }
 }
 

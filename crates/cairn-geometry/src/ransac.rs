@@ -11,8 +11,9 @@
 //!    repeated while the score improves);
 //! 5. stop after `k = log(1 - p) / log(1 - w^s)` trials (confidence `p`, best inlier ratio `w`, sample size
 //!    `s`), clamped to `[min_trials, max_trials]`;
-//! 6. refine the final model non-linearly on its inliers ([`Estimator::refine_final`]: for this crate's
-//!    estimators Levenberg-Marquardt with analytic Jacobians under a Cauchy loss scaled by the threshold),
+//! 6. refine the final model non-linearly on its inliers ([`Estimator::refine_final`]: Levenberg-Marquardt
+//!    with analytic Jacobians, under a Cauchy loss scaled by the threshold for F and E, least squares for H
+//!    and the absolute pose),
 //!    kept unless it raises the MSAC score by more than 1 %. Once, at the end: the refinement is the
 //!    expensive part of the local optimisation and only the final model needs it (the re-fits already
 //!    steer the search).
@@ -51,7 +52,7 @@ pub trait Estimator {
         None
     }
     /// The refinement of the final model on its inliers at the run's threshold `max_error_px`: by default
-    /// [`Estimator::refine`]; the estimators of this crate minimise a robust loss there ([`final_loss`]).
+    /// [`Estimator::refine`]; the F and E estimators of this crate minimise a robust loss there ([`final_loss`]).
     fn refine_final(
         &self,
         inliers: &[usize],
