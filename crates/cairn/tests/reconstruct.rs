@@ -247,3 +247,37 @@ fn photos_that_share_nothing_give_no_model_and_a_non_zero_status() {
     let s = summary(&out);
     assert_eq!(s["unregistered_images"].as_array().unwrap().len(), 2, "{s}");
 }
+
+#[test]
+fn two_unrelated_groups_of_photos_give_two_models() {
+    let (Some(unity), Some(temple)) = (dataset("unity-hall"), dataset("middlebury-templeRing"))
+    else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for i in 1..=3 {
+        std::fs::copy(
+            unity.join(format!("{i}.png")),
+            images.join(format!("{i}.png")),
+        )
+        .unwrap();
+    }
+    for i in 1..=4 {
+        let name = format!("templeR000{i}.png");
+        std::fs::copy(temple.join(&name), images.join(&name)).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let o = cairn(&[&"reconstruct", &"--images", &images, &"--out", &out]);
+    assert!(o.status.success(), "{}", text(&o));
+    let s = summary(&out);
+    let models = s["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2, "{s}");
+    // The larger group first; every image in one model or the other.
+    assert_eq!(models[0]["registered_images"], 4);
+    assert_eq!(models[1]["registered_images"], 3);
+    assert!(out.join("sparse/1/points3D.bin").is_file());
+    let rec0 = std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap();
+    assert!(rec0.contains("templeR0001.png") && !rec0.contains(" 1.png"));
+}
