@@ -70,7 +70,10 @@ fn demo_writes_a_model_that_reads_back() {
     let r = &summary["reconstruction"];
     assert_eq!(r["num_missing"], 0, "{r}");
     assert!(r["max_rotation_error_deg"].as_f64().unwrap() < 0.2, "{r}");
-    assert!(r["max_relative_center_error"].as_f64().unwrap() < 1e-2, "{r}");
+    assert!(
+        r["max_relative_center_error"].as_f64().unwrap() < 1e-2,
+        "{r}"
+    );
     assert!(out.join("truth/images.bin").is_file());
     // The true model's error against keypoints with 0.5 px Gaussian noise is about 0.5·√(π/2) ≈ 0.63 px.
     let err = summary["mean_reprojection_error_px"].as_f64().unwrap();
