@@ -96,11 +96,13 @@ def transfer_err_px(H, p):
 
 
 def timed(fn, reps):
+    """Median CPU time of the calling thread per call, in ms (as Cairn's side: on a shared machine the wall
+    time mostly measures how often the process was descheduled; both libraries run in this thread)."""
     times, result = [], None
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         result = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.thread_time() - t0)
     return statistics.median(times) * 1e3, result
 
 

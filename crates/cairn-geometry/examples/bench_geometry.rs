@@ -5,13 +5,61 @@
 //! `bench_geometry run FILE OUT [REPS]` runs Cairn's RANSAC on each problem `REPS` times and writes, per
 //! problem, the median time per call, the model and the inlier mask. The Python side runs OpenCV and
 //! PoseLib on the same file and judges all three the same way.
+//!
+//! Times are the CPU time of the calling thread (`CLOCK_THREAD_CPUTIME_ID`, as Python's
+//! `time.thread_time()` on the other side): on a machine shared with other builds, wall time mostly
+//! measures how often the process was descheduled.
 
 use std::fmt::Write as _;
-use std::time::Instant;
 
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector2, Vector3};
 use cairn_geometry::*;
 use cairn_testkit::{CameraLayout, PointLayout, SceneConfig, SyntheticScene};
+
+/// The CPU time of the calling thread (Linux; elsewhere the wall clock).
+#[derive(Clone, Copy)]
+struct CpuClock(f64);
+
+#[cfg(target_os = "linux")]
+fn thread_cpu_seconds() -> f64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_seconds() -> f64 {
+    use std::sync::OnceLock;
+    static START: OnceLock<std::time::Instant> = OnceLock::new();
+    START
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_secs_f64()
+}
+
+impl CpuClock {
+    fn now() -> Self {
+        Self(thread_cpu_seconds())
+    }
+
+    fn elapsed(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64((thread_cpu_seconds() - self.0).max(0.0))
+    }
+}
 
 /// RANSAC settings shared with the Python side (written into the file header).
 const MAX_ERROR_PX: f64 = 2.0;
@@ -240,7 +288,7 @@ fn run(path: &str, out_path: &str, reps: usize) {
         let mut model_text = String::new();
         let mut mask = Vec::new();
         for _ in 0..reps {
-            let start = Instant::now();
+            let start = CpuClock::now();
             match p.kind.as_str() {
                 "PNP" => {
                     let px: Vec<Vector2<f64>> =

@@ -40,22 +40,18 @@ pub(crate) fn epipolar_row(x1: &Vector2<f64>, x2: &Vector2<f64>) -> Vector9 {
 pub(crate) fn epipolar_normal_matrix(
     pairs: impl Iterator<Item = (Vector2<f64>, Vector2<f64>, f64)>,
 ) -> Matrix9 {
-    let mut ata = Matrix9::zeros();
+    // Rank-1 updates of the upper triangle in a plain array (no bounds-checked matrix indexing in the
+    // loop), mirrored into the matrix once.
+    let mut upper = [[0.0; 9]; 9];
     for (x1, x2, w) in pairs {
-        let a = epipolar_row(&x1, &x2) * w;
-        // Rank-1 update of the upper triangle; mirrored below once.
-        for c in 0..9 {
-            for r in 0..=c {
-                ata[(r, c)] += a[r] * a[c];
+        let a: [f64; 9] = (epipolar_row(&x1, &x2) * w).into();
+        for (r, row) in upper.iter_mut().enumerate() {
+            for c in r..9 {
+                row[c] += a[r] * a[c];
             }
         }
     }
-    for c in 0..9 {
-        for r in 0..c {
-            ata[(c, r)] = ata[(r, c)];
-        }
-    }
-    ata
+    Matrix9::from_fn(|r, c| upper[r.min(c)][r.max(c)])
 }
 
 /// The relative size below which a singular value of the design matrix counts as zero: a sample whose

@@ -36,8 +36,8 @@ impl Default for RefineOptions {
 /// Normal equations in the nine entries of a 3×3 model (row-major index `3 i + j`), with the robust cost.
 #[derive(Clone, Debug)]
 pub(crate) struct Normal9 {
-    /// The upper triangle of `Σ w g gᵀ`, packed row by row (`(0,0) (0,1) … (0,8) (1,1) …`).
-    a: [f64; 45],
+    /// The upper triangle of `Σ w g gᵀ` (the entries below the diagonal stay zero).
+    a: [[f64; 9]; 9],
     /// `Σ w g r`.
     b: [f64; 9],
     cost: RobustCost,
@@ -46,7 +46,7 @@ pub(crate) struct Normal9 {
 impl Normal9 {
     pub(crate) fn new(loss: Loss) -> Self {
         Self {
-            a: [0.0; 45],
+            a: [[0.0; 9]; 9],
             b: [0.0; 9],
             cost: RobustCost::new(loss),
         }
@@ -99,17 +99,14 @@ impl Normal9 {
     /// The rank-one updates of one datum: Hessian weight `wh`, gradient weight `w`.
     #[inline]
     fn accumulate<const K: usize>(&mut self, g: &[[f64; 9]; K], r: &[f64; K], w: f64, wh: f64) {
-        for k in 0..K {
-            let gk = &g[k];
-            let wr = w * r[k];
-            let mut at = 0;
-            for row in 0..9 {
+        for (gk, rk) in g.iter().zip(r) {
+            let wr = w * rk;
+            for (row, a_row) in self.a.iter_mut().enumerate() {
                 let wg = wh * gk[row];
                 self.b[row] += gk[row] * wr;
-                for (a, g) in self.a[at..at + 9 - row].iter_mut().zip(&gk[row..]) {
-                    *a += wg * g;
+                for col in row..9 {
+                    a_row[col] += wg * gk[col];
                 }
-                at += 9 - row;
             }
         }
     }
@@ -124,15 +121,7 @@ impl Normal9 {
         &self,
         g: &SMatrix<f64, 9, N>,
     ) -> (SMatrix<f64, N, N>, SVector<f64, N>) {
-        let mut a = Matrix9::zeros();
-        let mut at = 0;
-        for row in 0..9 {
-            for col in row..9 {
-                a[(row, col)] = self.a[at];
-                a[(col, row)] = self.a[at];
-                at += 1;
-            }
-        }
+        let a = Matrix9::from_fn(|r, c| self.a[r.min(c)][r.max(c)]);
         let b = Vector9::from(self.b);
         (g.transpose() * (a * g), g.transpose() * b)
     }
@@ -218,7 +207,7 @@ pub(crate) trait Problem<const N: usize> {
 /// Minimises the problem's robust cost from `m0` by Levenberg-Marquardt (Marquardt 1963) with the damping
 /// relative to the diagonal of `JᵀWJ`. Each candidate step is linearised at once (one pass over the data per
 /// accepted step; a rejected step costs one pass too). Stops when the relative decrease of the cost falls
-/// below 1e-8, when no damping gives a decrease, or after `max_iterations`. Returns the best model and its
+/// below 1e-7, when no damping gives a decrease, or after `max_iterations`. Returns the best model and its
 /// cost, `None` when even `m0` is invalid.
 pub(crate) fn minimize<P: Problem<N>, const N: usize>(
     problem: &P,
@@ -251,7 +240,7 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
             // predicted below the tolerance is the last one: taken when it lowers the cost, and the fit has
             // converged either way (no more damped retries, each of which would cost a pass).
             let predicted = -(2.0 * step.dot(&jtr) + (jtj * step).dot(&step));
-            let last = predicted < 1e-8 * cost;
+            let last = predicted < 1e-7 * cost;
             let candidate = problem.retract(&model, &step);
             if let Some((j, r, c)) = problem.linearize(&candidate)
                 && c < cost
@@ -261,8 +250,9 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
                 (jtj, jtr, cost) = (j, r, c);
                 mu = (mu * 0.1).max(1e-12);
                 improved = true;
-                // A relative gain of 1e-8 is far below the noise: the fit has converged.
-                if last || relative_gain < 1e-8 {
+                // A relative gain of 1e-7 is far below the noise (on hundreds of data it moves the
+                // model by a few hundredths of its standard error): the fit has converged.
+                if last || relative_gain < 1e-7 {
                     return Some((model, cost));
                 }
                 break;

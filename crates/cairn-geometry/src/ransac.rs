@@ -479,12 +479,13 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             if refit_score >= best_score {
                 break;
             }
-            let grew = scratch.len() > inliers.len();
+            // Grown by more than 1 %: a handful more inliers hardly moves a fit on hundreds.
+            let grew = scratch.len() * 100 > inliers.len() * 101;
             best = refit;
             best_score = refit_score;
             gained = true;
             std::mem::swap(inliers, scratch);
-            // Another re-fit on the same inlier set would only polish the fit, which the final
+            // Another re-fit on (almost) the same inlier set would only polish the fit, which the final
             // refinement does once; it pays only when the inlier set grew.
             if !grew {
                 break;
