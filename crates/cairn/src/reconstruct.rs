@@ -38,7 +38,8 @@ pub struct ReconstructArgs {
     /// The folder of photos (PNG, JPEG, PGM, PPM); other files are skipped.
     #[arg(long)]
     pub images: PathBuf,
-    /// The output folder: `database.db`, `sparse/K` (COLMAP bin + text, `points.ply`), `report/summary.json`.
+    /// The output folder, a COLMAP workspace: `database.db`, `sparse/K` (COLMAP bin + text, `points.ply`),
+    /// `images` (a link to the photos), `report/summary.json`.
     #[arg(long)]
     pub out: PathBuf,
     /// The camera model (COLMAP's names).
@@ -355,6 +356,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
         std::fs::remove_dir_all(&dir)
             .with_context(|| format!("removing the stale model {}", dir.display()))?;
     }
+    link_images(&args.images, &args.out);
     let registered: BTreeSet<&str> = models
         .iter()
         .flat_map(|m| {
@@ -410,6 +412,25 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Makes `out` a COLMAP-style workspace (`images/`, `sparse/`, `database.db`) that other tools read
+/// (`cairn nerf train --format colmap --data OUT`, MVS): `out/images` links to the photos. Left alone when
+/// it exists; where links are not possible, the workspace simply has no `images/`.
+fn link_images(images: &Path, out: &Path) {
+    let link = out.join("images");
+    if link.symlink_metadata().is_ok() {
+        return;
+    }
+    let Ok(target) = images.canonicalize() else {
+        return;
+    };
+    #[cfg(unix)]
+    if let Err(e) = std::os::unix::fs::symlink(&target, &link) {
+        warn!(link = %link.display(), error = %e, "could not link the images into the workspace");
+    }
+    #[cfg(not(unix))]
+    let _ = (target, link);
 }
 
 /// The mapper's input from the database: cameras, keypoints (with colours from the photos), and the

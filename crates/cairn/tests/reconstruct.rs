@@ -87,6 +87,11 @@ fn unity_hall_photos_to_a_model_below_the_error_target_and_identical_on_every_ru
         assert!(a.join("sparse/0").join(f).is_file(), "{f} missing");
     }
     assert!(a.join("database.db").is_file());
+    #[cfg(unix)]
+    assert!(
+        a.join("images/1.png").is_file(),
+        "OUT/images links to the photos"
+    );
     let stages: Vec<&str> = s["stages"]
         .as_array()
         .unwrap()
