@@ -2,7 +2,7 @@
 //!
 //! The pieces, each usable alone: [`rays`] (pixel-centre rays through any Cairn camera model),
 //! [`encoding`] (frequency positional encoding), [`hash_grid`] (Instant-NGP's multiresolution hash
-//! encoding), [`sh`] (spherical harmonics of the direction), [`mlp`] (networks with hand-written forward/backward on
+//! encoding), [`sh`] (spherical harmonics of the direction), [`hash_field`] (the hash-grid field), [`mlp`] (networks with hand-written forward/backward on
 //! column-major `f32` batches, products on faer's GEMM), [`field`] (the [`Field`] trait and the vanilla
 //! field with the course's and the paper's presets), [`sampler`] (stratified and hierarchical),
 //! [`render`] (volume rendering and its gradient), [`adam`] (the optimiser, its state apart from the
@@ -17,6 +17,7 @@ pub mod checkpoint;
 pub mod encoding;
 mod error;
 pub mod field;
+pub mod hash_field;
 pub mod hash_grid;
 pub mod metrics;
 pub mod mlp;
@@ -30,6 +31,7 @@ pub use adam::{AdamConfig, AdamState};
 pub use checkpoint::Checkpoint;
 pub use error::NerfError;
 pub use field::{Field, MlpPreset, VanillaConfig, VanillaField};
+pub use hash_field::{HashField, HashFieldConfig};
 pub use hash_grid::{HashGrid, HashGridConfig};
 pub use model::{Engine, NerfConfig, NerfModel, StepStats};
 pub use rays::{Rays, camera_rays, look_at};
