@@ -207,7 +207,7 @@ pub(crate) trait Problem<const N: usize> {
 /// Minimises the problem's robust cost from `m0` by Levenberg-Marquardt (Marquardt 1963) with the damping
 /// relative to the diagonal of `JᵀWJ`. Each candidate step is linearised at once (one pass over the data per
 /// accepted step; a rejected step costs one pass too). Stops when the relative decrease of the cost falls
-/// below 1e-7, when no damping gives a decrease, or after `max_iterations`. Returns the best model and its
+/// below 1e-6, when no damping gives a decrease, or after `max_iterations`. Returns the best model and its
 /// cost, `None` when even `m0` is invalid.
 pub(crate) fn minimize<P: Problem<N>, const N: usize>(
     problem: &P,
@@ -240,7 +240,7 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
             // predicted below the tolerance is the last one: taken when it lowers the cost, and the fit has
             // converged either way (no more damped retries, each of which would cost a pass).
             let predicted = -(2.0 * step.dot(&jtr) + (jtj * step).dot(&step));
-            let last = predicted < 1e-7 * cost;
+            let last = predicted < 1e-6 * cost;
             let candidate = problem.retract(&model, &step);
             if let Some((j, r, c)) = problem.linearize(&candidate)
                 && c < cost
@@ -250,9 +250,9 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
                 (jtj, jtr, cost) = (j, r, c);
                 mu = (mu * 0.1).max(1e-12);
                 improved = true;
-                // A relative gain of 1e-7 is far below the noise (on hundreds of data it moves the
+                // A relative gain of 1e-6 is far below the noise (on hundreds of data it moves the
                 // model by a few hundredths of its standard error): the fit has converged.
-                if last || relative_gain < 1e-7 {
+                if last || relative_gain < 1e-6 {
                     return Some((model, cost));
                 }
                 break;
