@@ -9,17 +9,24 @@ use serde::{Deserialize, Serialize};
 use crate::NerfError;
 use crate::adam::{AdamConfig, AdamState};
 use crate::field::{Field, VanillaConfig, VanillaField};
+use crate::hash_field::{HashField, HashFieldConfig};
 use crate::rays::Rays;
 use crate::render::{RayOutput, render_ray, render_ray_backward};
 use crate::sampler::{importance, merge_sorted, stratified};
+
+/// The fields [`NerfConfig::model`] names.
+pub const MODELS: &[&str] = &["vanilla", "hash"];
 
 /// Everything that defines a model and its training; stored in every checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct NerfConfig {
-    /// The field's kind; only `vanilla` exists so far.
+    /// The field's kind: `vanilla` (positional encoding and a big MLP) or `hash` (hash grid and tiny MLPs).
     pub model: String,
+    /// The vanilla field's settings.
     pub field: VanillaConfig,
+    /// The hash-grid field's settings (its `bound` is replaced by `scene_bound` when the data give one).
+    pub hash: HashFieldConfig,
     /// Stratified samples per ray (the coarse pass).
     pub n_coarse: usize,
     /// Importance samples per ray added for the fine pass (0: coarse only).
@@ -43,6 +50,7 @@ impl Default for NerfConfig {
         Self {
             model: "vanilla".into(),
             field: VanillaConfig::default(),
+            hash: HashFieldConfig::default(),
             n_coarse: 64,
             n_fine: 128,
             near: 2.0,
@@ -60,10 +68,14 @@ impl Default for NerfConfig {
 
 impl NerfConfig {
     pub fn validate(&self) -> Result<(), NerfError> {
-        if self.model != "vanilla" {
+        if !MODELS.contains(&self.model.as_str()) {
             return Err(NerfError::config(
                 "model",
-                format!("unknown model `{}` (known: vanilla)", self.model),
+                format!(
+                    "unknown model `{}` (known: {})",
+                    self.model,
+                    MODELS.join(", ")
+                ),
             ));
         }
         if self.n_coarse < 3 {
@@ -114,6 +126,20 @@ impl NerfModel<VanillaField> {
         config.validate()?;
         let coarse = VanillaField::new(config.field.clone());
         let fine = VanillaField::new(config.field.clone());
+        Ok(Self::new(config, coarse, fine))
+    }
+}
+
+impl NerfModel<HashField> {
+    /// A hash-grid model with freshly initialised parameters.
+    pub fn hash(config: NerfConfig) -> Result<Self, NerfError> {
+        config.validate()?;
+        let mut field = config.hash.clone();
+        if let Some(b) = config.scene_bound {
+            field.bound = b;
+        }
+        let coarse = HashField::new(field.clone())?;
+        let fine = HashField::new(field)?;
         Ok(Self::new(config, coarse, fine))
     }
 }

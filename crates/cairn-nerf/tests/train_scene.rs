@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
 use cairn_nerf::{
-    Engine, NerfConfig, NerfModel, Rays, VanillaConfig, camera_rays, look_at, metrics,
+    Engine, HashFieldConfig, HashGridConfig, NerfConfig, NerfModel, Rays, VanillaConfig,
+    camera_rays, look_at, metrics,
 };
 
 const RADIUS: f32 = 0.7;
@@ -132,4 +133,63 @@ fn procedural_sphere_trains_to_psnr_threshold() {
         third.train_step(&rays, &colors, Some(&keep));
     }
     assert_eq!(again.model.params, third.model.params);
+}
+
+#[test]
+fn procedural_sphere_trains_with_the_hash_grid_field() {
+    let mut cfg = config();
+    cfg.model = "hash".into();
+    cfg.hash = HashFieldConfig {
+        grid: HashGridConfig {
+            levels: 8,
+            features_per_level: 2,
+            log2_table_size: 14,
+            base_resolution: 4,
+            finest_resolution: 64,
+        },
+        hidden: 32,
+        geo_features: 8,
+        bound: 1.0,
+    };
+    cfg.adam.lr = 1e-2;
+    cfg.adam.beta2 = 0.99;
+    cfg.adam.eps = 1e-15;
+    let mut rays = Rays::default();
+    for k in 0..16 {
+        let (cam, pose) = view(k as f64 * 22.5, if k % 2 == 0 { 20.0 } else { -15.0 });
+        camera_rays(&cam, &pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
+    }
+    let truth = render_truth(&rays);
+    let colors: Vec<[f32; 3]> = truth.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let keep: Vec<u32> = (0..rays.len() as u32)
+        .filter(|&i| rays.near[i as usize] < rays.far[i as usize])
+        .collect();
+    let (cam, pose) = view(33.0, 5.0);
+    let mut test_rays = Rays::default();
+    camera_rays(
+        &cam,
+        &pose,
+        cfg.near,
+        cfg.far,
+        cfg.scene_bound,
+        &mut test_rays,
+    );
+    let test_truth = render_truth(&test_rays);
+    let mut engine = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
+    let t0 = Instant::now();
+    for _ in 0..300 {
+        engine.train_step(&rays, &colors, Some(&keep));
+    }
+    let img: Vec<f32> = engine
+        .render(&test_rays)
+        .iter()
+        .flat_map(|o| o.rgb)
+        .collect();
+    let psnr = metrics::psnr(&img, &test_truth);
+    eprintln!(
+        "hash grid: {psnr:.2} dB after {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    // The vanilla field reaches about 27 dB in these 300 steps.
+    assert!(psnr > 28.0, "PSNR {psnr:.2} dB");
 }

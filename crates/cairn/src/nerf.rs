@@ -15,8 +15,8 @@ use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
 use cairn_io::nerf_data::{self, ImagePolicy, LoadOptions, PosedImage, PosedImages};
 use cairn_io::write_atomic;
 use cairn_nerf::{
-    Checkpoint, Engine, MlpPreset, NerfConfig, NerfModel, Rays, VanillaField, camera_rays, look_at,
-    metrics,
+    Checkpoint, Engine, Field, MlpPreset, NerfConfig, NerfError, NerfModel, Rays, camera_rays,
+    look_at, metrics,
 };
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -53,7 +53,8 @@ pub struct TrainArgs {
     /// Dataset format; found from the folder's files when omitted.
     #[arg(long, value_enum)]
     format: Option<Format>,
-    /// The field (only `vanilla` so far).
+    /// The field: `vanilla` (NeRF's positional encoding and MLP) or `hash` (Instant-NGP's hash grid and
+    /// tiny MLPs).
     #[arg(long, default_value = "vanilla")]
     model: String,
     #[arg(long, value_enum, default_value_t = Preset::Course)]
@@ -78,8 +79,9 @@ pub struct TrainArgs {
     n_coarse: usize,
     #[arg(long, default_value_t = 128)]
     n_fine: usize,
-    #[arg(long, default_value_t = 5e-4)]
-    lr: f32,
+    /// Learning rate (default: 5e-4 for vanilla, 1e-2 for hash, as their papers).
+    #[arg(long)]
+    lr: Option<f32>,
     /// Steps over which the learning rate falls tenfold.
     #[arg(long, default_value_t = 250_000)]
     lr_decay_steps: u64,
@@ -255,10 +257,22 @@ fn config_from(args: &TrainArgs, data: &PosedImages) -> NerfConfig {
         Preset::Course => MlpPreset::Course,
         Preset::Paper => MlpPreset::Paper,
     };
-    c.adam.lr = args.lr;
+    if c.model == "hash" {
+        // Instant-NGP's Adam: a large step for the table, β2 = 0.99 and a tiny ε so that rarely touched
+        // entries still move.
+        c.adam.lr = 1e-2;
+        c.adam.beta2 = 0.99;
+        c.adam.eps = 1e-15;
+    }
+    if let Some(lr) = args.lr {
+        c.adam.lr = lr;
+    }
     c.adam.decay_steps = args.lr_decay_steps;
     c
 }
+
+/// Builds a freshly initialised model of the kind `cfg.model` names.
+type Build<F> = fn(NerfConfig) -> Result<NerfModel<F>, NerfError>;
 
 fn image_rays(cfg: &NerfConfig, im: &PosedImage) -> Rays {
     let mut rays = Rays::default();
@@ -278,7 +292,7 @@ fn read_checkpoint(path: &Path) -> Result<Checkpoint> {
     Checkpoint::from_bytes(&bytes).with_context(|| format!("{}", path.display()))
 }
 
-fn write_checkpoint(path: &Path, engine: &Engine<VanillaField>, elapsed_s: f64) -> Result<()> {
+fn write_checkpoint<F: Field>(path: &Path, engine: &Engine<F>, elapsed_s: f64) -> Result<()> {
     let ck = Checkpoint {
         config: engine.model.config.clone(),
         params: engine.model.params.clone(),
@@ -305,7 +319,7 @@ fn to_png(path: &Path, rgb: &[f32], w: u32, h: u32) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn render_camera(engine: &mut Engine<VanillaField>, camera: &Camera, pose: &Rigid3) -> Vec<f32> {
+fn render_camera<F: Field>(engine: &mut Engine<F>, camera: &Camera, pose: &Rigid3) -> Vec<f32> {
     let cfg = engine.model.config.clone();
     let mut rays = Rays::default();
     camera_rays(camera, pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
@@ -315,7 +329,21 @@ fn render_camera(engine: &mut Engine<VanillaField>, camera: &Camera, pose: &Rigi
 fn train(args: TrainArgs) -> Result<()> {
     let t_load = Instant::now();
     let (data, val) = load(&args)?;
-    let mut cfg = config_from(&args, &data);
+    let cfg = config_from(&args, &data);
+    match cfg.model.as_str() {
+        "hash" => train_model(args, data, val, cfg, t_load, NerfModel::hash),
+        _ => train_model(args, data, val, cfg, t_load, NerfModel::vanilla),
+    }
+}
+
+fn train_model<F: Field>(
+    args: TrainArgs,
+    data: PosedImages,
+    val: Vec<PosedImage>,
+    mut cfg: NerfConfig,
+    t_load: Instant,
+    build: Build<F>,
+) -> Result<()> {
     std::fs::create_dir_all(args.out.join("val"))
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ckpt_path = args.out.join("checkpoint.bin");
@@ -323,7 +351,7 @@ fn train(args: TrainArgs) -> Result<()> {
     let mut resumed: Option<Checkpoint> = None;
     if args.resume && ckpt_path.is_file() {
         let ck = read_checkpoint(&ckpt_path)?;
-        let probe = NerfModel::vanilla(cfg.clone())?;
+        let probe = build(cfg.clone())?;
         ck.check_compatible(&cfg, probe.num_params())
             .with_context(|| format!("{}", ckpt_path.display()))?;
         // The stored settings (seed, near/far, learning rate) win, so the run continues as it started.
@@ -331,7 +359,7 @@ fn train(args: TrainArgs) -> Result<()> {
         elapsed0 = ck.elapsed_s;
         resumed = Some(ck);
     }
-    let model = NerfModel::vanilla(cfg.clone())?;
+    let model = build(cfg.clone())?;
     let mut engine = Engine::new(model, threads(args.threads));
     if let Some(ck) = resumed {
         engine.model.params = ck.params;
@@ -514,10 +542,13 @@ struct Metrics {
     render_seconds: f64,
 }
 
-fn engine_from(path: &Path, threads_opt: Option<usize>) -> Result<(Engine<VanillaField>, f64)> {
-    let ck = read_checkpoint(path)?;
-    let model =
-        NerfModel::vanilla(ck.config.clone()).with_context(|| format!("{}", path.display()))?;
+fn engine_from<F: Field>(
+    ck: Checkpoint,
+    path: &Path,
+    threads_opt: Option<usize>,
+    build: Build<F>,
+) -> Result<(Engine<F>, f64)> {
+    let model = build(ck.config.clone()).with_context(|| format!("{}", path.display()))?;
     ck.check_compatible(&model.config, model.num_params())
         .with_context(|| format!("{}", path.display()))?;
     let mut engine = Engine::new(model, threads(threads_opt));
@@ -527,7 +558,23 @@ fn engine_from(path: &Path, threads_opt: Option<usize>) -> Result<(Engine<Vanill
 }
 
 fn render(args: RenderArgs) -> Result<()> {
-    let (mut engine, trained_s) = engine_from(&args.checkpoint, args.threads)?;
+    let ck = read_checkpoint(&args.checkpoint)?;
+    match ck.config.model.as_str() {
+        "hash" => render_model(args, ck, NerfModel::hash),
+        _ => render_model(args, ck, NerfModel::vanilla),
+    }
+}
+
+fn orbit(args: OrbitArgs) -> Result<()> {
+    let ck = read_checkpoint(&args.checkpoint)?;
+    match ck.config.model.as_str() {
+        "hash" => orbit_model(args, ck, NerfModel::hash),
+        _ => orbit_model(args, ck, NerfModel::vanilla),
+    }
+}
+
+fn render_model<F: Field>(args: RenderArgs, ck: Checkpoint, build: Build<F>) -> Result<()> {
+    let (mut engine, trained_s) = engine_from(ck, &args.checkpoint, args.threads, build)?;
     let cfg = engine.model.config.clone();
     let opts = LoadOptions {
         downscale: args.downscale.unwrap_or(cfg.downscale),
@@ -590,8 +637,8 @@ fn render(args: RenderArgs) -> Result<()> {
     Ok(())
 }
 
-fn orbit(args: OrbitArgs) -> Result<()> {
-    let (mut engine, _) = engine_from(&args.checkpoint, args.threads)?;
+fn orbit_model<F: Field>(args: OrbitArgs, ck: Checkpoint, build: Build<F>) -> Result<()> {
+    let (mut engine, _) = engine_from(ck, &args.checkpoint, args.threads, build)?;
     let s = args.size.max(1);
     let f = 0.5 * s as f64 / (0.5 * args.fov_deg.to_radians()).tan();
     let camera = Camera::new(
