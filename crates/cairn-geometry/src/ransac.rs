@@ -479,13 +479,14 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             if refit_score >= best_score {
                 break;
             }
-            // Grown by more than 1 %: a handful more inliers hardly moves a fit on hundreds.
-            let grew = scratch.len() * 100 > inliers.len() * 101;
+            // Any growth counts: stopping at a growth under 1 % saved a re-fit or two but lost 12 % of
+            // the inliers of one Unity Hall pair (the re-fits walk out of a poor basin a few at a time).
+            let grew = scratch.len() > inliers.len();
             best = refit;
             best_score = refit_score;
             gained = true;
             std::mem::swap(inliers, scratch);
-            // Another re-fit on (almost) the same inlier set would only polish the fit, which the final
+            // Another re-fit on the same inlier set would only polish the fit, which the final
             // refinement does once; it pays only when the inlier set grew.
             if !grew {
                 break;
