@@ -862,7 +862,7 @@ impl State<'_> {
         &mut self,
         free: &BTreeSet<ImageId>,
         points: &[Point3DId],
-        max_iterations: usize,
+        (max_iterations, function_tolerance): (usize, f64),
         fix_scale: bool,
         refine: IntrinsicsGroups,
     ) -> Result<Option<BaReport>, SfmError> {
@@ -939,6 +939,7 @@ impl State<'_> {
         };
         let options = SolverOptions {
             max_iterations,
+            function_tolerance,
             loss,
             ..SolverOptions::default()
         };
@@ -996,7 +997,10 @@ impl State<'_> {
         self.bundle_adjust(
             &free,
             &points,
-            self.opts.global_ba_max_iterations,
+            (
+                self.opts.global_ba_max_iterations,
+                self.opts.global_ba_function_tolerance,
+            ),
             true,
             refine,
         )
@@ -1047,7 +1051,10 @@ impl State<'_> {
         self.bundle_adjust(
             &free,
             &points,
-            self.opts.local_ba_max_iterations,
+            (
+                self.opts.local_ba_max_iterations,
+                self.opts.local_ba_function_tolerance,
+            ),
             all_free,
             IntrinsicsGroups::NONE,
         )?;

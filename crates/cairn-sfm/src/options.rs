@@ -45,7 +45,12 @@ pub struct MapperOptions {
     /// Local bundle adjustment refines the new image and this many of its best-connected neighbours. Default 6.
     pub local_ba_num_images: usize,
     pub local_ba_max_iterations: usize,
+    /// Local bundle adjustment stops when a step changes the cost by less than this fraction: the next
+    /// images and the global adjustments refine further, so a loose tolerance only saves time. Default 1e-4.
+    pub local_ba_function_tolerance: f64,
     pub global_ba_max_iterations: usize,
+    /// The same for global bundle adjustment (the final one included). Default 1e-6.
+    pub global_ba_function_tolerance: f64,
     /// A global bundle adjustment runs whenever the model has grown by this factor since the last one. Default 1.5.
     pub global_ba_growth_ratio: f64,
     /// Rounds of global bundle adjustment, filtering and retriangulation at the end. Default 3.
@@ -82,7 +87,9 @@ impl Default for MapperOptions {
             filter_min_tri_angle_deg: 1.5,
             local_ba_num_images: 6,
             local_ba_max_iterations: 25,
+            local_ba_function_tolerance: 1e-4,
             global_ba_max_iterations: 100,
+            global_ba_function_tolerance: 1e-6,
             global_ba_growth_ratio: 1.5,
             final_ba_rounds: 3,
             ba_loss_scale_px: 1.0,
@@ -105,6 +112,14 @@ impl MapperOptions {
         };
         let positive = [
             ("init_min_tri_angle_deg", self.init_min_tri_angle_deg),
+            (
+                "local_ba_function_tolerance",
+                self.local_ba_function_tolerance,
+            ),
+            (
+                "global_ba_function_tolerance",
+                self.global_ba_function_tolerance,
+            ),
             ("abs_pose_max_error_px", self.abs_pose_max_error_px),
             ("tri_max_reproj_error_px", self.tri_max_reproj_error_px),
             (
