@@ -1,0 +1,182 @@
+//! `cairn nerf train|render|orbit` as a user runs them, on the lego scene at a tiny size and a few steps:
+//! the files each command promises, a resumed run continuing where it stopped, and bad input reported.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use cairn_testkit::data::dataset;
+
+fn cairn(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cairn"))
+        .args(args.iter().map(|a| a.as_ref()))
+        .output()
+        .expect("runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn train(data: &Path, out: &Path, model: &str, steps: &str, extra: &[&str]) -> Output {
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
+        &"nerf",
+        &"train",
+        &"--data",
+        &data,
+        &"--out",
+        &out,
+        &"--model",
+        &model,
+        &"--downscale",
+        &"16",
+        &"--steps",
+        &steps,
+        &"--batch-rays",
+        &"64",
+        &"--n-coarse",
+        &"8",
+        &"--n-fine",
+        &"8",
+        &"--val-every",
+        &"2",
+        &"--ckpt-every",
+        &"2",
+        &"--threads",
+        &"2",
+    ];
+    for e in extra {
+        args.push(e);
+    }
+    cairn(&args)
+}
+
+#[test]
+fn train_resume_render_and_orbit_the_vanilla_field() {
+    let Some(lego) = dataset("nerf-synthetic-lego") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("vanilla");
+    let o = train(&lego, &out, "vanilla", "4", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in [
+        "config.json",
+        "checkpoint.bin",
+        "progress.csv",
+        "val/step_000002.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing\n{}", text(&o));
+    }
+    // Started again with more steps: it continues from the checkpoint, not from scratch.
+    let o = train(&lego, &out, "vanilla", "6", &["--resume"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(t.contains("resumed from") && t.contains("step 4"), "{t}");
+    assert!(t.contains("step 6"), "{t}");
+
+    let renders = tmp.path().join("renders");
+    let o = cairn(&[
+        &"nerf",
+        &"render",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--cameras",
+        &lego.join("transforms_test.json"),
+        &"--with-images-only",
+        &"--out",
+        &renders,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(renders.join("metrics.json")).unwrap())
+            .unwrap();
+    let psnr = m["mean_psnr"].as_f64().unwrap();
+    assert!(psnr.is_finite() && psnr > 0.0, "{m}");
+    assert!(!m["frames"].as_array().unwrap().is_empty());
+    assert_eq!(m["checkpoint_step"], 6);
+
+    let gif = tmp.path().join("orbit.gif");
+    let o = cairn(&[
+        &"nerf",
+        &"orbit",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--out",
+        &gif,
+        &"--frames",
+        &"2",
+        &"--size",
+        &"16",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF8"));
+}
+
+#[test]
+fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
+    let Some(lego) = dataset("nerf-synthetic-lego") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("hash");
+    let o = train(&lego, &out, "hash", "2", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let cfg = std::fs::read_to_string(out.join("config.json")).unwrap();
+    assert!(cfg.contains("\"model\": \"hash\""), "{cfg}");
+    let gif = tmp.path().join("orbit.gif");
+    let o = cairn(&[
+        &"nerf",
+        &"orbit",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--out",
+        &gif,
+        &"--frames",
+        &"1",
+        &"--size",
+        &"8",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn bad_input_is_a_message_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("no-such-dataset");
+    let o = train(&missing, &tmp.path().join("o"), "vanilla", "1", &[]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("no-such-dataset") && !t.contains("panicked"),
+        "{t}"
+    );
+
+    let Some(lego) = dataset("nerf-synthetic-lego") else {
+        return;
+    };
+    let o = train(&lego, &tmp.path().join("o2"), "nosuch", "1", &[]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("unknown model") && !t.contains("panicked"),
+        "{t}"
+    );
+
+    let bad = tmp.path().join("bad.bin");
+    std::fs::write(&bad, b"not a checkpoint").unwrap();
+    let o = cairn(&[
+        &"nerf",
+        &"orbit",
+        &"--checkpoint",
+        &bad,
+        &"--out",
+        &tmp.path().join("x.gif"),
+    ]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(t.contains("bad.bin") && !t.contains("panicked"), "{t}");
+}
