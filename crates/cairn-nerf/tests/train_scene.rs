@@ -70,31 +70,60 @@ fn config() -> NerfConfig {
     cfg
 }
 
+/// Training rays from a ring of 16 views (with their colours and the rays that cross the box) and one
+/// held-out view between them.
+struct Scene {
+    rays: Rays,
+    colors: Vec<[f32; 3]>,
+    keep: Vec<u32>,
+    test_rays: Rays,
+    test_truth: Vec<f32>,
+}
+
+impl Scene {
+    fn new(cfg: &NerfConfig) -> Self {
+        let mut rays = Rays::default();
+        for k in 0..16 {
+            let (cam, pose) = view(k as f64 * 22.5, if k % 2 == 0 { 20.0 } else { -15.0 });
+            camera_rays(&cam, &pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
+        }
+        let truth = render_truth(&rays);
+        let colors = truth.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        // Rays that miss the box are pure background; train on the others, as the CLI does.
+        let keep = (0..rays.len() as u32)
+            .filter(|&i| rays.near[i as usize] < rays.far[i as usize])
+            .collect();
+        let (cam, pose) = view(33.0, 5.0);
+        let mut test_rays = Rays::default();
+        camera_rays(
+            &cam,
+            &pose,
+            cfg.near,
+            cfg.far,
+            cfg.scene_bound,
+            &mut test_rays,
+        );
+        let test_truth = render_truth(&test_rays);
+        Self {
+            rays,
+            colors,
+            keep,
+            test_rays,
+            test_truth,
+        }
+    }
+}
+
 #[test]
 fn procedural_sphere_trains_to_psnr_threshold() {
     let cfg = config();
-    let mut rays = Rays::default();
-    for k in 0..16 {
-        let (cam, pose) = view(k as f64 * 22.5, if k % 2 == 0 { 20.0 } else { -15.0 });
-        camera_rays(&cam, &pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
-    }
-    let truth = render_truth(&rays);
-    let colors: Vec<[f32; 3]> = truth.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    // Rays that miss the box are pure background; train on the others, as the CLI does.
-    let keep: Vec<u32> = (0..rays.len() as u32)
-        .filter(|&i| rays.near[i as usize] < rays.far[i as usize])
-        .collect();
-    let (cam, pose) = view(33.0, 5.0);
-    let mut test_rays = Rays::default();
-    camera_rays(
-        &cam,
-        &pose,
-        cfg.near,
-        cfg.far,
-        cfg.scene_bound,
-        &mut test_rays,
-    );
-    let test_truth = render_truth(&test_rays);
+    let Scene {
+        rays,
+        colors,
+        keep,
+        test_rays,
+        test_truth,
+    } = Scene::new(&cfg);
     // The best constant image, the floor any learning must clear.
     let mean: Vec<f32> = (0..3)
         .map(|c| test_truth.iter().skip(c).step_by(3).sum::<f32>() / (SIZE * SIZE) as f32)
@@ -154,27 +183,13 @@ fn procedural_sphere_trains_with_the_hash_grid_field() {
     cfg.adam.lr = 1e-2;
     cfg.adam.beta2 = 0.99;
     cfg.adam.eps = 1e-15;
-    let mut rays = Rays::default();
-    for k in 0..16 {
-        let (cam, pose) = view(k as f64 * 22.5, if k % 2 == 0 { 20.0 } else { -15.0 });
-        camera_rays(&cam, &pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
-    }
-    let truth = render_truth(&rays);
-    let colors: Vec<[f32; 3]> = truth.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    let keep: Vec<u32> = (0..rays.len() as u32)
-        .filter(|&i| rays.near[i as usize] < rays.far[i as usize])
-        .collect();
-    let (cam, pose) = view(33.0, 5.0);
-    let mut test_rays = Rays::default();
-    camera_rays(
-        &cam,
-        &pose,
-        cfg.near,
-        cfg.far,
-        cfg.scene_bound,
-        &mut test_rays,
-    );
-    let test_truth = render_truth(&test_rays);
+    let Scene {
+        rays,
+        colors,
+        keep,
+        test_rays,
+        test_truth,
+    } = Scene::new(&cfg);
     let mut engine = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
     let t0 = Instant::now();
     for _ in 0..300 {

@@ -2,24 +2,12 @@
 //! the files each command promises, a resumed run continuing where it stopped, and bad input reported.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use cairn_testkit::data::dataset;
 
-fn cairn(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cairn"))
-        .args(args.iter().map(|a| a.as_ref()))
-        .output()
-        .expect("runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod common;
+use common::{cairn, text};
 
 fn train(data: &Path, out: &Path, model: &str, steps: &str, extra: &[&str]) -> Output {
     let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![

@@ -2,24 +2,12 @@
 //! against the ground truth; the same model on every run; bad input reported, never a panic.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use cairn_testkit::data::dataset;
 
-fn cairn(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cairn"))
-        .args(args.iter().map(|a| a.as_ref()))
-        .output()
-        .expect("runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod common;
+use common::{cairn, text};
 
 const UNITY_K: &str = "531.122155322710,531.541737503901,407.192550839899,313.308715048366";
 
