@@ -491,24 +491,39 @@ struct State<'a> {
 
 /// Cells of a 2^l × 2^l grid over the image at levels l = 1 … 6 that hold a 2-D-3-D correspondence;
 /// a cell counts 2^l the first time it is hit, so fine levels reward spread (Schönberger and Frahm 2016).
-#[derive(Default)]
 struct VisibilityPyramid {
-    occupied: std::collections::HashSet<(u8, u16, u16)>,
+    /// One bit per cell, the levels one after another (4 + 16 + … + 4096 cells).
+    occupied: [u64; VISIBILITY_WORDS],
     score: u64,
 }
 
-const VISIBILITY_LEVELS: usize = 6;
+const VISIBILITY_LEVELS: u32 = 6;
+const VISIBILITY_WORDS: usize = (((4usize << (2 * VISIBILITY_LEVELS)) - 4) / 3).div_ceil(64);
+
+impl Default for VisibilityPyramid {
+    fn default() -> Self {
+        Self {
+            occupied: [0; VISIBILITY_WORDS],
+            score: 0,
+        }
+    }
+}
 
 impl VisibilityPyramid {
     /// Adds a point at normalised image coordinates (0 to 1).
     fn add(&mut self, u: f64, v: f64) {
+        let mut first_cell = 0usize;
         for level in 1..=VISIBILITY_LEVELS {
-            let side = 1u32 << level;
-            let cx = ((u.clamp(0.0, 1.0) * side as f64) as u32).min(side - 1) as u16;
-            let cy = ((v.clamp(0.0, 1.0) * side as f64) as u32).min(side - 1) as u16;
-            if self.occupied.insert((level as u8, cx, cy)) {
+            let side = 1usize << level;
+            let cx = ((u.clamp(0.0, 1.0) * side as f64) as usize).min(side - 1);
+            let cy = ((v.clamp(0.0, 1.0) * side as f64) as usize).min(side - 1);
+            let bit = first_cell + cy * side + cx;
+            let (word, mask) = (bit / 64, 1u64 << (bit % 64));
+            if self.occupied[word] & mask == 0 {
+                self.occupied[word] |= mask;
                 self.score += side as u64;
             }
+            first_cell += side * side;
         }
     }
 }
@@ -1119,5 +1134,34 @@ impl State<'_> {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_points_score_higher_than_bunched_ones() {
+        let mut spread = VisibilityPyramid::default();
+        let mut bunched = VisibilityPyramid::default();
+        for i in 0..16 {
+            let (a, b) = ((i % 4) as f64 / 4.0 + 0.1, (i / 4) as f64 / 4.0 + 0.1);
+            spread.add(a, b);
+            bunched.add(0.01 * a, 0.01 * b);
+        }
+        assert!(
+            spread.score > 2 * bunched.score,
+            "{} vs {}",
+            spread.score,
+            bunched.score
+        );
+        // A repeated point adds nothing; a point at the far corner stays in range.
+        let before = spread.score;
+        spread.add(0.1, 0.1);
+        assert_eq!(spread.score, before);
+        spread.add(1.0, 1.0);
+        assert!(spread.score > before);
+        assert_eq!(VISIBILITY_WORDS, 86);
     }
 }
