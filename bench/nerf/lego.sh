@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Vanilla NeRF on lego at 100x100 (downscale 8), course preset, on this machine's cores:
+# NeRF on lego at 100x100 (downscale 8) on this machine's cores, the vanilla field (course preset) or, with
+# MODEL=hash, the hash-grid field:
 # trains for a wall-clock budget, keeping a checkpoint snapshot every few minutes, then renders the test
 # views for each snapshot (PSNR/SSIM versus training time) and writes an orbit GIF of the final model.
 #
 #   bench/nerf/lego.sh [OUT] [BUDGET_MIN] [SNAPSHOT_MIN]
 # Environment: CAIRN_DATA (dataset root, default ../shared/data), EVAL_EVERY (render every N-th test view
-# for intermediate snapshots; the final one is always rendered on all 25).
+# for intermediate snapshots; the final one is always rendered on all 25), MODEL (vanilla or hash).
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 DATA=${CAIRN_DATA:-$ROOT/../shared/data}/nerf-synthetic-lego
@@ -14,11 +15,18 @@ BUDGET=${2:-30}
 SNAP=${3:-5}
 EVAL_EVERY=${EVAL_EVERY:-5}
 BIN=${CAIRN_BIN:-$ROOT/target/release/cairn}
+MODEL=${MODEL:-vanilla}
+if [ "$MODEL" = hash ]; then
+  # Instant-NGP's learning rate (the CLI's default for hash), decaying slowly over the short budget.
+  FIELD_ARGS=(--model hash --batch-rays 1024 --lr-decay-steps 20000)
+else
+  FIELD_ARGS=(--model vanilla --batch-rays 512 --lr 5e-4 --lr-decay-steps 3000)
+fi
 [ -x "$BIN" ] || cargo build --release -p cairn --manifest-path "$ROOT/Cargo.toml"
 
 if [ ! -f "$OUT/checkpoint.bin" ] || [ -n "${RESUME:-}" ]; then
   "$BIN" nerf train --data "$DATA" --downscale 8 --out "$OUT" --steps 1000000 \
-    --n-coarse 32 --n-fine 32 --batch-rays 512 --lr 5e-4 --lr-decay-steps 3000 \
+    --n-coarse 32 --n-fine 32 "${FIELD_ARGS[@]}" \
     --precrop-steps 200 --val-every 150 --ckpt-every 100 --snapshot-every-min "$SNAP" \
     --time-budget-min "$BUDGET" ${RESUME:+--resume}
 fi
