@@ -35,23 +35,56 @@ pub fn gaussian_blur(src: &GrayImage, sigma: f32) -> GrayImage {
 
 /// As [`gaussian_blur`], writing into `out` (resized to `src`'s shape).
 pub fn gaussian_blur_into(src: &GrayImage, sigma: f32, out: &mut GrayImage) {
+    blur_impl(src, sigma, out, None);
+}
+
+/// `src` blurred by `sigma` and the difference `blurred - src`, in one pass over the image (the
+/// difference is taken while the blurred row is still in cache).
+pub fn gaussian_blur_and_difference(src: &GrayImage, sigma: f32) -> (GrayImage, GrayImage) {
+    let mut out = GrayImage::new(src.width, src.height, 0.0);
+    let mut dog = GrayImage::new(src.width, src.height, 0.0);
+    blur_impl(src, sigma, &mut out, Some(&mut dog));
+    (out, dog)
+}
+
+fn blur_impl(src: &GrayImage, sigma: f32, out: &mut GrayImage, dog: Option<&mut GrayImage>) {
     let (w, h) = (src.width, src.height);
     out.width = w;
     out.height = h;
     out.data.resize(w * h, 0.0);
+    let mut no_dog: [f32; 0] = [];
+    let dog_data: &mut [f32] = match dog {
+        Some(d) => {
+            d.width = w;
+            d.height = h;
+            d.data.resize(w * h, 0.0);
+            &mut d.data
+        }
+        None => &mut no_dog,
+    };
     if sigma <= 0.0 {
         out.data.copy_from_slice(&src.data);
+        dog_data.fill(0.0);
         return;
     }
     let k = gaussian_half_kernel(sigma);
-    let band = |y0: usize, dst: &mut [f32]| blur_band_dispatch(src, &k, y0, dst);
+    let band =
+        |y0: usize, dst: &mut [f32], dog: &mut [f32]| blur_band_dispatch(src, &k, y0, dst, dog);
     if w * h >= PARALLEL_MIN_PIXELS {
-        out.data
-            .par_chunks_mut(BAND_ROWS * w)
-            .enumerate()
-            .for_each(|(b, dst)| band(b * BAND_ROWS, dst));
+        if dog_data.is_empty() {
+            out.data
+                .par_chunks_mut(BAND_ROWS * w)
+                .enumerate()
+                .for_each(|(b, dst)| band(b * BAND_ROWS, dst, &mut []));
+        } else {
+            out.data
+                .par_chunks_mut(BAND_ROWS * w)
+                .zip(dog_data.par_chunks_mut(BAND_ROWS * w))
+                .enumerate()
+                .for_each(|(b, (dst, dog))| band(b * BAND_ROWS, dst, dog));
+        }
     } else {
-        band(0, &mut out.data);
+        band(0, &mut out.data, dog_data);
     }
 }
 
@@ -59,7 +92,7 @@ pub fn gaussian_blur_into(src: &GrayImage, sigma: f32, out: &mut GrayImage) {
 /// wrappers below, so the same source runs 8 lanes wide where the CPU allows (no FMA contraction, so both
 /// give identical bits).
 #[inline(always)]
-fn blur_band(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
+fn blur_band(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32], dog: &mut [f32]) {
     let (w, h) = (src.width, src.height);
     let r = k.len() - 1;
     // One vertical-then-horizontal pass per output row; `col` holds the vertically blurred row with
@@ -92,23 +125,50 @@ fn blur_band(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
                 *o += ki * (p + q);
             }
         }
+        if !dog.is_empty() {
+            let d = &mut dog[dy * w..(dy + 1) * w];
+            for ((d, &o), &v) in d.iter_mut().zip(out_row.iter()).zip(c) {
+                *d = o - v;
+            }
+        }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn blur_band_avx2(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
-    blur_band(src, k, y0, dst)
+fn blur_band_avx2(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32], dog: &mut [f32]) {
+    blur_band(src, k, y0, dst, dog)
 }
 
-fn blur_band_dispatch(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32]) {
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn blur_band_avx512(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32], dog: &mut [f32]) {
+    blur_band(src, k, y0, dst, dog)
+}
+
+/// Whether the AVX-512 (F, BW, VL) builds of the kernels can run here.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+}
+
+fn blur_band_dispatch(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32], dog: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU supports AVX-512 F/BW/VL, checked just above.
+        unsafe { blur_band_avx512(src, k, y0, dst, dog) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
-        unsafe { blur_band_avx2(src, k, y0, dst) };
+        unsafe { blur_band_avx2(src, k, y0, dst, dog) };
         return;
     }
-    blur_band(src, k, y0, dst)
+    blur_band(src, k, y0, dst, dog)
 }
 
 /// One octave of the scale space: `levels` Gaussian images with blur `sigma0 · 2^(s / S)` (in this octave's
@@ -174,28 +234,15 @@ pub fn build_octaves(img: &GrayImage, ss: &ScaleSpace) -> Vec<Octave> {
             break;
         }
         let mut gauss = Vec::with_capacity(levels);
+        let mut dog = Vec::with_capacity(levels - 1);
         gauss.push(first);
         for s in 1..levels {
             let a = ss.sigma(s as f32 - 1.0);
             let b = ss.sigma(s as f32);
-            let next = gaussian_blur(&gauss[s - 1], (b * b - a * a).sqrt());
+            let (next, d) = gaussian_blur_and_difference(&gauss[s - 1], (b * b - a * a).sqrt());
             gauss.push(next);
+            dog.push(d);
         }
-        let dog = (0..levels - 1)
-            .map(|s| {
-                let data = gauss[s + 1]
-                    .data
-                    .iter()
-                    .zip(&gauss[s].data)
-                    .map(|(a, b)| a - b)
-                    .collect();
-                GrayImage {
-                    width: gauss[s].width,
-                    height: gauss[s].height,
-                    data,
-                }
-            })
-            .collect();
         // Level S has twice the base blur: sampled every other pixel it is the next octave's level 0.
         first = gauss[s_count].downsample2();
         octaves.push(Octave {

@@ -32,8 +32,10 @@ pub enum Normalization {
 pub struct SiftOptions {
     /// Images whose larger side exceeds this are shrunk first; keypoints are mapped back (COLMAP: 3200).
     pub max_image_size: usize,
-    /// Keypoints kept per image, the largest scales first (COLMAP: 8192). Counted before orientations
-    /// are assigned, as COLMAP does, so an image can hold up to `max_num_orientations` times as many.
+    /// Keypoints kept per image, the largest scales first (COLMAP: 8192), with COLMAP's rule: whole
+    /// detection levels are kept from the coarsest down until the detected keypoints exceed this number,
+    /// the level that crosses it included, and the count is taken before the extra orientations are added;
+    /// so an image can hold more (boat img1: about 11800 descriptors, as COLMAP).
     pub max_num_features: usize,
     /// -1 up-samples the image once for the first octave (finds small features); 0 starts at full size.
     pub first_octave: i32,
@@ -216,11 +218,25 @@ fn extract(
     let ss = opts.scale_space();
     let detect = |ss: &ScaleSpace| {
         let octaves = build_octaves(work, ss);
-        let cands: Vec<Candidate> = octaves
-            .par_iter()
+        // Row bands of every detection level of every octave, scanned in parallel; concatenated in
+        // (octave, level, row) order whatever the number of threads.
+        let jobs: Vec<(usize, usize, usize, usize)> = octaves
+            .iter()
             .enumerate()
-            .flat_map_iter(|(oi, oct)| detect_octave(oct, oi, ss, opts))
+            .flat_map(|(oi, oct)| {
+                let h = oct.height();
+                (1..=ss.octave_resolution).flat_map(move |s| {
+                    (1..h - 1)
+                        .step_by(DETECT_BAND_ROWS)
+                        .map(move |y| (oi, s, y, (y + DETECT_BAND_ROWS).min(h - 1)))
+                })
+            })
             .collect();
+        let cands: Vec<Candidate> = jobs
+            .par_iter()
+            .map(|&(oi, s, y0, y1)| detect_rows(&octaves[oi], oi, s, y0..y1, ss, opts))
+            .collect::<Vec<_>>()
+            .concat();
         (octaves, cands)
     };
     // Features of an up-sampled octave are all smaller than those of the octaves above it, so when the
@@ -237,29 +253,15 @@ fn extract(
                 ..ss
             })
         })
-        .filter(|(_, cands)| cands.len() >= opts.max_num_features);
+        .filter(|(_, cands)| cands.len() > opts.max_num_features);
     let (octaves, mut cands) = match from_octave_0 {
         Some(found) => found,
         None => detect(&ss),
     };
-    // Keep the largest scales (COLMAP's rule); ties broken by position so the result is deterministic.
-    if cands.len() > opts.max_num_features {
-        cands.sort_by(|a, b| {
-            b.sigma_in
-                .total_cmp(&a.sigma_in)
-                .then(a.octave.cmp(&b.octave))
-                .then(a.y.total_cmp(&b.y))
-                .then(a.x.total_cmp(&b.x))
-        });
-        cands.truncate(opts.max_num_features);
-        cands.sort_by(|a, b| {
-            a.octave
-                .cmp(&b.octave)
-                .then(a.level.cmp(&b.level))
-                .then(a.y.total_cmp(&b.y))
-                .then(a.x.total_cmp(&b.x))
-        });
-    }
+    // COLMAP's cap: whole detection levels, from the coarsest down, until the detected keypoints (before
+    // the extra orientations) exceed `max_num_features`; the level that crosses the cap is kept whole.
+    let keep_from = first_level_to_keep(&cands, opts.max_num_features);
+    cands.drain(..keep_from);
 
     let mut keypoints = Vec::with_capacity(cands.len() * 2);
     let mut descriptors = Vec::with_capacity(cands.len() * 2 * DESCRIPTOR_LEN);
@@ -311,32 +313,60 @@ fn extract(
     })
 }
 
+/// The index of the first candidate kept by COLMAP's cap: candidates come in (octave, level) groups,
+/// finest first; walking the groups from the coarsest, the first group at which the running count exceeds
+/// `max` is the last one kept (so every level is kept or dropped whole). 0 when all fit.
+fn first_level_to_keep(cands: &[Candidate], max: usize) -> usize {
+    let mut end = cands.len();
+    while end > 0 {
+        let key = (cands[end - 1].octave, cands[end - 1].level);
+        let mut start = end - 1;
+        while start > 0 && (cands[start - 1].octave, cands[start - 1].level) == key {
+            start -= 1;
+        }
+        // `start` opens the group [start, end); the groups from `start` on hold cands.len() - start.
+        if cands.len() - start > max {
+            return start;
+        }
+        end = start;
+    }
+    0
+}
+
+/// Rows per parallel job of the extremum scan.
+const DETECT_BAND_ROWS: usize = 64;
+
 /// A refined DoG extremum in its octave's pixel indices.
 #[derive(Debug, Clone, Copy)]
 struct Candidate {
     octave: usize,
-    /// The Gaussian level nearest the refined scale (orientation and descriptor use its gradients).
+    /// The detection level `s` (the DoG is `gauss[s + 1] - gauss[s]`): orientation and descriptor use
+    /// the gradients of `gauss[s]`, as VLFeat does (not the level nearest the refined scale).
     level: usize,
     x: f32,
     y: f32,
     sigma_oct: f32,
-    /// σ in the working image's pixels, for the keep-the-largest rule.
-    sigma_in: f32,
 }
 
 // Neighbour offsets read clearer as indices than as zipped iterators.
 #[allow(clippy::needless_range_loop)]
 #[inline(never)]
-fn detect_octave(oct: &Octave, oi: usize, ss: &ScaleSpace, opts: &SiftOptions) -> Vec<Candidate> {
-    let (w, h) = (oct.width(), oct.height());
-    let s_count = ss.octave_resolution;
+fn detect_rows(
+    oct: &Octave,
+    oi: usize,
+    s: usize,
+    rows: std::ops::Range<usize>,
+    ss: &ScaleSpace,
+    opts: &SiftOptions,
+) -> Vec<Candidate> {
+    let w = oct.width();
     // VLFeat screens with 80% of the peak threshold before refinement, which may raise the value.
     let pre = 0.8 * opts.peak_threshold;
     let mut found = Vec::new();
     let mut mask = vec![0u8; w];
-    for s in 1..=s_count {
+    {
         let (d0, d1, d2) = (&oct.dog[s - 1].data, &oct.dog[s].data, &oct.dog[s + 1].data);
-        for y in 1..h - 1 {
+        for y in rows {
             let row = y * w;
             // Branch-free screen (SIMD-friendly): above threshold and beyond the four in-level neighbours.
             // Few pixels pass, and only those get the full 26-neighbour test.
@@ -470,14 +500,13 @@ fn refine(
         return None;
     }
     let sigma_oct = ss.sigma(sf);
-    let level = (sf.round().max(0.0) as usize).min(oct.gauss.len() - 1);
+    let level = s;
     Some(Candidate {
         octave: oi,
         level,
         x: xf,
         y: yf,
         sigma_oct,
-        sigma_in: sigma_oct * (oct.index as f32).exp2(),
     })
 }
 
@@ -608,8 +637,81 @@ fn axis_weights(lo: isize, hi: isize, c: f32, sigma: f32, out: &mut [f32]) {
 /// Dominant orientations (VLFeat): a 36-bin histogram of gradient directions weighted by magnitude and a
 /// Gaussian of 1.5σ, smoothed six times, peaks within 80% of the maximum, each refined by a parabola.
 /// Writes up to 4 angles, strongest first, and returns their count.
-#[inline(never)]
 fn orientations(grad: &Gradient, w: usize, h: usize, c: &Candidate, out: &mut [f32; 4]) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if crate::pyramid::has_avx512() {
+        // SAFETY: the CPU supports AVX-512 F/BW/VL, checked just above.
+        return unsafe { orientations_avx512(grad, w, h, c, out) };
+    } else if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { orientations_avx2(grad, w, h, c, out) };
+    }
+    orientations_impl(grad, w, h, c, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn orientations_avx512(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    out: &mut [f32; 4],
+) -> usize {
+    orientations_impl(grad, w, h, c, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn orientations_avx2(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    out: &mut [f32; 4],
+) -> usize {
+    orientations_impl(grad, w, h, c, out)
+}
+
+/// Pixels per chunk of the branch-free passes in [`orientations_impl`] and [`descriptor_impl`].
+const CHUNK: usize = 64;
+
+/// The columns `xx` of row offset `dy` whose `(xx - cx)` may satisfy `lo < a·dx + b < hi` for both
+/// constraints given, widened by a pixel on each side (the exact test is applied per pixel afterwards).
+#[inline(always)]
+fn span_of(cx: f32, x0: isize, x1: isize, cons: &[(f32, f32, f32, f32)]) -> Option<(isize, isize)> {
+    let mut dmin = f32::NEG_INFINITY;
+    let mut dmax = f32::INFINITY;
+    for &(a, b, lo, hi) in cons {
+        if a == 0.0 {
+            if b <= lo || b >= hi {
+                return None;
+            }
+            continue;
+        }
+        let (p, q) = ((lo - b) / a, (hi - b) / a);
+        dmin = dmin.max(p.min(q));
+        dmax = dmax.min(p.max(q));
+    }
+    if dmin > dmax {
+        return None;
+    }
+    let xa = ((cx + dmin).floor() as isize).saturating_sub(1).max(x0);
+    let xb = ((cx + dmax).ceil() as isize).saturating_add(1).min(x1);
+    (xa <= xb).then_some((xa, xb))
+}
+
+/// [`orientations`]' body, inlined into each `target_feature` build: per row, only the columns inside
+/// the circle, with the weights and bins of a chunk of pixels computed branch-free (SIMD lanes) before
+/// the scalar accumulation, in the same order and with the same operations as a plain loop.
+#[inline(always)]
+fn orientations_impl(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    out: &mut [f32; 4],
+) -> usize {
     let sigmaw = 1.5 * c.sigma_oct;
     let rad = (3.0 * sigmaw).floor().max(1.0) as isize;
     let xi = c.x.round() as isize;
@@ -627,26 +729,54 @@ fn orientations(grad: &Gradient, w: usize, h: usize, c: &Candidate, out: &mut [f
     let r2max = (rad * rad) as f32 + 0.6;
     let mut hist = [0.0f32; ORI_BINS];
     let bins_per_rad = ORI_BINS as f32 / (2.0 * PI);
+    let mut lo_w = [0.0f32; CHUNK];
+    let mut hi_w = [0.0f32; CHUNK];
+    let mut lo_i = [0u32; CHUNK];
+    let mut hi_i = [0u32; CHUNK];
     for yy in y0..=y1 {
         let dy = yy as f32 - c.y;
+        let rem = r2max - dy * dy;
+        if rem <= 0.0 {
+            continue;
+        }
+        let half = rem.sqrt();
+        let xa = ((c.x - half).floor() as isize - 1).max(x0);
+        let xb = ((c.x + half).ceil() as isize + 1).min(x1);
+        if xa > xb {
+            continue;
+        }
         let wyy = wy[(yy - y0) as usize];
         let mrow = &grad.mag[yy as usize * w..(yy as usize + 1) * w];
         let arow = &grad.ang[yy as usize * w..(yy as usize + 1) * w];
-        for xx in x0..=x1 {
-            let dx = xx as f32 - c.x;
-            if dx * dx + dy * dy >= r2max {
-                continue;
+        let mut xs = xa;
+        while xs <= xb {
+            let n = ((xb - xs + 1) as usize).min(CHUNK);
+            let (xsu, wxo) = (xs as usize, (xs - x0) as usize);
+            let (m, a, wxs) = (&mrow[xsu..xsu + n], &arow[xsu..xsu + n], &wx[wxo..wxo + n]);
+            for k in 0..n {
+                // i32 rather than isize: converts in SIMD lanes, and exactly (small integers).
+                let dx = (xs as i32 + k as i32) as f32 - c.x;
+                let inside = dx * dx + dy * dy < r2max;
+                let wgt = if inside { m[k] * wyy * wxs[k] } else { 0.0 };
+                // Linear interpolation between the two nearest bin centres: bin b - 1 (mod 36) and b
+                // share the weight; b is in 0..=36.
+                let fbin = a[k] * bins_per_rad + 0.5;
+                // SAFETY: fbin is finite and in [0.5, 36.5) (angles lie in [0, 2π)); the unchecked
+                // conversion vectorises where the saturating `as` does not.
+                let b = unsafe { fbin.to_int_unchecked::<i32>() } as u32;
+                let r = fbin - b as f32;
+                let bi = if b == 0 { ORI_BINS as u32 - 1 } else { b - 1 };
+                let bj = if bi + 1 == ORI_BINS as u32 { 0 } else { bi + 1 };
+                lo_w[k] = (1.0 - r) * wgt;
+                hi_w[k] = r * wgt;
+                lo_i[k] = bi.min(ORI_BINS as u32 - 1);
+                hi_i[k] = bj.min(ORI_BINS as u32 - 1);
             }
-            let (m, a) = (mrow[xx as usize], arow[xx as usize]);
-            let wgt = m * wyy * wx[(xx - x0) as usize];
-            // Linear interpolation between the two nearest bin centres.
-            let fbin = a * bins_per_rad + 0.5;
-            let b = fbin as usize;
-            let r = fbin - b as f32;
-            // Bin b - 1 (mod 36) and b share the weight; b is in 0..=36.
-            let bi = (b + ORI_BINS - 1) % ORI_BINS;
-            hist[bi] += (1.0 - r) * wgt;
-            hist[(bi + 1) % ORI_BINS] += r * wgt;
+            for k in 0..n {
+                hist[lo_i[k] as usize] += lo_w[k];
+                hist[hi_i[k] as usize] += hi_w[k];
+            }
+            xs += n as isize;
         }
     }
     for _ in 0..6 {
@@ -686,8 +816,57 @@ fn orientations(grad: &Gradient, w: usize, h: usize, c: &Candidate, out: &mut [f
 
 /// The 4x4x8 descriptor (VLFeat's construction): bins of 3σ pixels, a Gaussian window of half the
 /// descriptor width, each gradient spread over the 8 nearest (x, y, θ) bins with trilinear weights.
-#[inline(never)]
 fn descriptor(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    angle: f32,
+    opts: &SiftOptions,
+) -> [u8; DESCRIPTOR_LEN] {
+    #[cfg(target_arch = "x86_64")]
+    if crate::pyramid::has_avx512() {
+        // SAFETY: the CPU supports AVX-512 F/BW/VL, checked just above.
+        return unsafe { descriptor_avx512(grad, w, h, c, angle, opts) };
+    } else if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { descriptor_avx2(grad, w, h, c, angle, opts) };
+    }
+    descriptor_impl(grad, w, h, c, angle, opts)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn descriptor_avx512(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    angle: f32,
+    opts: &SiftOptions,
+) -> [u8; DESCRIPTOR_LEN] {
+    descriptor_impl(grad, w, h, c, angle, opts)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn descriptor_avx2(
+    grad: &Gradient,
+    w: usize,
+    h: usize,
+    c: &Candidate,
+    angle: f32,
+    opts: &SiftOptions,
+) -> [u8; DESCRIPTOR_LEN] {
+    descriptor_impl(grad, w, h, c, angle, opts)
+}
+
+/// [`descriptor`]'s body, inlined into each `target_feature` build. Per row only the columns that can
+/// fall inside the rotated 4x4-bin square are visited; for a chunk of them the bins and the eight
+/// trilinear weights are computed branch-free (SIMD lanes; outside pixels get weight 0), then added to the
+/// histogram in pixel order, so the sums are those of a plain per-pixel loop.
+#[inline(always)]
+fn descriptor_impl(
     grad: &Gradient,
     w: usize,
     h: usize,
@@ -721,48 +900,85 @@ fn descriptor(
     axis_weights(y0, y1, c.y, wsig, &mut wy);
     let half = NBP as f32 * 0.5;
     let nbo_per_rad = NBO as f32 / (2.0 * PI);
+    let (lo, hi) = (-0.5f32, NBP as f32 + 0.5);
+    let mut base_i = [0u32; CHUNK];
+    let mut wts = [[0.0f32; 8]; CHUNK];
     for yy in y0..=y1 {
         let dy = yy as f32 - c.y;
+        let (sdy, cdy) = (st * dy, ct * dy);
+        // nx = (ct·dx + st·dy) / sbp + half and ny = (-st·dx + ct·dy) / sbp + half, both in (lo, hi).
+        let cons = [
+            (ct * inv_sbp, sdy * inv_sbp + half, lo, hi),
+            (-st * inv_sbp, cdy * inv_sbp + half, lo, hi),
+        ];
+        let Some((xa, xb)) = span_of(c.x, x0, x1, &cons) else {
+            continue;
+        };
         let wyy = wy[(yy - y0) as usize];
         let mrow = &grad.mag[yy as usize * w..(yy as usize + 1) * w];
         let arow = &grad.ang[yy as usize * w..(yy as usize + 1) * w];
-        for xx in x0..=x1 {
-            let dx = xx as f32 - c.x;
-            // Position in bin units, rotated into the keypoint's frame, origin at the window's corner.
-            let nx = (ct * dx + st * dy) * inv_sbp + half;
-            let ny = (-st * dx + ct * dy) * inv_sbp + half;
-            if nx <= -0.5 || ny <= -0.5 || nx >= NBP as f32 + 0.5 || ny >= NBP as f32 + 0.5 {
-                continue;
+        let mut xs = xa;
+        while xs <= xb {
+            let n = ((xb - xs + 1) as usize).min(CHUNK);
+            let (xsu, wxo) = (xs as usize, (xs - x0) as usize);
+            let (m, a, wxs) = (&mrow[xsu..xsu + n], &arow[xsu..xsu + n], &wx[wxo..wxo + n]);
+            for k in 0..n {
+                let dx = (xs as i32 + k as i32) as f32 - c.x;
+                // Position in bin units, rotated into the keypoint's frame, origin at the window's corner.
+                let nx = (ct * dx + sdy) * inv_sbp + half;
+                let ny = (-st * dx + cdy) * inv_sbp + half;
+                let inside = nx > lo && ny > lo && nx < hi && ny < hi;
+                let mut t = (a[k] - angle) * nbo_per_rad;
+                t = if t < 0.0 { t + NBO as f32 } else { t };
+                t = if t >= NBO as f32 { t - NBO as f32 } else { t };
+                let mag = if inside { m[k] * wyy * wxs[k] } else { 0.0 };
+                // Bin centres at 0.5, 1.5, ...: the lower neighbour of nx is floor(nx - 0.5), computed as
+                // a truncation of nx + 0.5 (positive inside the square).
+                // SAFETY: nx, ny lie within a few bins of the square (the row span is clipped to it,
+                // give or take a pixel) and t in [0, 8]: finite and far inside i32, so the unchecked
+                // conversions (which vectorise, unlike the saturating `as`) are exact truncations.
+                let (ixf, iyf, it) = unsafe {
+                    (
+                        (nx + 0.5).to_int_unchecked::<i32>(),
+                        (ny + 0.5).to_int_unchecked::<i32>(),
+                        t.to_int_unchecked::<i32>(),
+                    )
+                };
+                let rx = nx + 0.5 - ixf as f32;
+                let ry = ny + 0.5 - iyf as f32;
+                let rt = t - it as f32;
+                let ix = ixf.clamp(0, NBP as i32) as u32;
+                let iy = iyf.clamp(0, NBP as i32) as u32;
+                let it = it.clamp(0, NBO as i32 - 1) as u32;
+                base_i[k] = (iy * PX as u32 + ix) * PT as u32 + it;
+                let v00 = mag * (1.0 - ry) * (1.0 - rx);
+                let v01 = mag * (1.0 - ry) * rx;
+                let v10 = mag * ry * (1.0 - rx);
+                let v11 = mag * ry * rx;
+                wts[k] = [
+                    v00 * (1.0 - rt),
+                    v00 * rt,
+                    v01 * (1.0 - rt),
+                    v01 * rt,
+                    v10 * (1.0 - rt),
+                    v10 * rt,
+                    v11 * (1.0 - rt),
+                    v11 * rt,
+                ];
             }
-            let (m, a) = (mrow[xx as usize], arow[xx as usize]);
-            let mut t = (a - angle) * nbo_per_rad;
-            if t < 0.0 {
-                t += NBO as f32;
+            for k in 0..n {
+                let b = base_i[k] as usize;
+                let v = &wts[k];
+                hist[b] += v[0];
+                hist[b + 1] += v[1];
+                hist[b + PT] += v[2];
+                hist[b + PT + 1] += v[3];
+                hist[b + PX * PT] += v[4];
+                hist[b + PX * PT + 1] += v[5];
+                hist[b + PX * PT + PT] += v[6];
+                hist[b + PX * PT + PT + 1] += v[7];
             }
-            if t >= NBO as f32 {
-                t -= NBO as f32;
-            }
-            let mag = m * wyy * wx[(xx - x0) as usize];
-            // Bin centres at 0.5, 1.5, ...: the lower neighbour of nx is floor(nx - 0.5), computed as a
-            // truncation of the positive nx + 0.5 (floorf is a libm call without SSE4.1).
-            let ixf = (nx + 0.5) as i32;
-            let iyf = (ny + 0.5) as i32;
-            let it = t as i32;
-            let rx = nx + 0.5 - ixf as f32;
-            let ry = ny + 0.5 - iyf as f32;
-            let rt = t - it as f32;
-            let ix = ixf as usize;
-            let iy = iyf as usize;
-            let it = (it as usize).min(NBO - 1);
-            let base = (iy * PX + ix) * PT + it;
-            let v00 = mag * (1.0 - ry) * (1.0 - rx);
-            let v01 = mag * (1.0 - ry) * rx;
-            let v10 = mag * ry * (1.0 - rx);
-            let v11 = mag * ry * rx;
-            for (off, v) in [(0, v00), (PT, v01), (PX * PT, v10), (PX * PT + PT, v11)] {
-                hist[base + off] += v * (1.0 - rt);
-                hist[base + off + 1] += v * rt;
-            }
+            xs += n as isize;
         }
     }
     let mut d = [0.0f32; DESCRIPTOR_LEN];
@@ -860,6 +1076,71 @@ mod tests {
             "{close} of {} keypoints also in the full pyramid",
             fast.len()
         );
+    }
+
+    fn cand(octave: usize, level: usize) -> Candidate {
+        Candidate {
+            octave,
+            level,
+            x: 0.0,
+            y: 0.0,
+            sigma_oct: 1.6,
+        }
+    }
+
+    #[test]
+    fn cap_keeps_whole_levels_from_the_coarsest_as_colmap() {
+        // Levels (0,1) x3, (0,2) x2, (1,1) x2, (1,3) x1: finest first.
+        let c: Vec<Candidate> = [
+            (0, 1),
+            (0, 1),
+            (0, 1),
+            (0, 2),
+            (0, 2),
+            (1, 1),
+            (1, 1),
+            (1, 3),
+        ]
+        .iter()
+        .map(|&(o, l)| cand(o, l))
+        .collect();
+        assert_eq!(first_level_to_keep(&c, 8), 0);
+        assert_eq!(first_level_to_keep(&c, 100), 0);
+        // 1 + 2 = 3 > 2: the level (1,1) that crosses the cap is kept whole.
+        assert_eq!(first_level_to_keep(&c, 2), 5);
+        assert_eq!(first_level_to_keep(&c, 3), 3);
+        assert_eq!(first_level_to_keep(&c, 0), 7);
+        assert_eq!(first_level_to_keep(&[], 5), 0);
+    }
+
+    #[test]
+    fn same_features_with_one_and_two_threads() {
+        let (w, h) = (700, 560);
+        let mut state = 99u64;
+        let noise: Vec<f32> = (0..w * h)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect();
+        let img = GrayImage::from_vec(w, h, noise).unwrap();
+        let img = crate::pyramid::gaussian_blur(&img, 1.5);
+        let opts = SiftOptions {
+            max_num_features: 3000,
+            ..SiftOptions::default()
+        };
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| extract_sift(&img, &opts).unwrap())
+        };
+        let one = run(1);
+        assert!(one.len() > 3000, "{}", one.len());
+        assert_eq!(one, run(2));
     }
 
     #[test]
