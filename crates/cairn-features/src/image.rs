@@ -8,6 +8,55 @@ use crate::FeaturesError;
 /// Smallest side SIFT accepts: below this no octave has room for a descriptor window.
 pub const MIN_IMAGE_SIDE: u32 = 16;
 
+/// Most bytes of spare planes kept per thread between images (see [`scratch_plane`]).
+const SPARE_MAX_BYTES: usize = 192 << 20;
+
+thread_local! {
+    /// Planes handed back by [`recycle_plane`], for the next pyramid built on this thread: re-using them
+    /// saves the kernel's page faults and zeroing of fresh memory (a tenth of SIFT's time on 1 MP images).
+    static SPARE: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A buffer of `n` floats for a plane that the caller overwrites in full: a recycled one when this thread
+/// has one large enough (its contents are then left from earlier use), else a fresh zeroed one.
+pub(crate) fn scratch_plane(n: usize) -> Vec<f32> {
+    let reused = SPARE.with(|spare| {
+        let mut spare = spare.borrow_mut();
+        let best = spare
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.capacity() >= n)
+            .min_by_key(|(_, v)| v.capacity())
+            .map(|(i, _)| i);
+        best.map(|i| spare.swap_remove(i))
+    });
+    match reused {
+        Some(mut v) => {
+            if v.len() >= n {
+                v.truncate(n);
+            } else {
+                v.resize(n, 0.0);
+            }
+            v
+        }
+        None => vec![0.0; n],
+    }
+}
+
+/// Hands a plane back for [`scratch_plane`] (dropped when this thread already keeps enough).
+pub(crate) fn recycle_plane(v: Vec<f32>) {
+    if v.capacity() < 1 << 14 {
+        return;
+    }
+    SPARE.with(|spare| {
+        let mut spare = spare.borrow_mut();
+        let kept: usize = spare.iter().map(|v| v.capacity() * 4).sum();
+        if kept + v.capacity() * 4 <= SPARE_MAX_BYTES {
+            spare.push(v);
+        }
+    });
+}
+
 /// A grey image, row-major, intensities in [0, 1].
 #[derive(Debug, Clone, PartialEq)]
 pub struct GrayImage {
@@ -46,7 +95,7 @@ impl GrayImage {
         let (w, h) = (self.width, self.height);
         let (ow, oh) = (2 * w, 2 * h);
         // Each input row widened once, then output row 2y is that row and 2y + 1 the mean with the next.
-        let mut wide = vec![0.0f32; ow * h];
+        let mut wide = scratch_plane(ow * h);
         for y in 0..h {
             let src = self.row(y);
             let dst = &mut wide[y * ow..(y + 1) * ow];
@@ -57,7 +106,7 @@ impl GrayImage {
                 dst[2 * x + 1] = 0.5 * (a + b);
             }
         }
-        let mut out = vec![0.0f32; ow * oh];
+        let mut out = scratch_plane(ow * oh);
         for y in 0..h {
             let a = &wide[y * ow..(y + 1) * ow];
             let y1 = (y + 1).min(h - 1);
@@ -68,6 +117,7 @@ impl GrayImage {
                 *o = 0.5 * (p + q);
             }
         }
+        recycle_plane(wide);
         GrayImage {
             width: ow,
             height: oh,

@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use crate::image::GrayImage;
+use crate::image::{GrayImage, recycle_plane, scratch_plane};
 
 /// Rows per parallel band: large enough that the per-band scratch row and rayon's overhead are negligible.
 const BAND_ROWS: usize = 32;
@@ -41,8 +41,13 @@ pub fn gaussian_blur_into(src: &GrayImage, sigma: f32, out: &mut GrayImage) {
 /// `src` blurred by `sigma` and the difference `blurred - src`, in one pass over the image (the
 /// difference is taken while the blurred row is still in cache).
 pub fn gaussian_blur_and_difference(src: &GrayImage, sigma: f32) -> (GrayImage, GrayImage) {
-    let mut out = GrayImage::new(src.width, src.height, 0.0);
-    let mut dog = GrayImage::new(src.width, src.height, 0.0);
+    let n = src.width * src.height;
+    let plane = || GrayImage {
+        width: src.width,
+        height: src.height,
+        data: scratch_plane(n),
+    };
+    let (mut out, mut dog) = (plane(), plane());
     blur_impl(src, sigma, &mut out, Some(&mut dog));
     (out, dog)
 }
@@ -226,8 +231,17 @@ pub fn build_octaves(img: &GrayImage, ss: &ScaleSpace) -> Vec<Octave> {
     // The input's nominal blur measured in the first octave's pixels.
     let sigma_have = ss.sigma_nominal * (-ss.first_octave as f32).exp2();
     let s0 = ss.sigma(0.0);
-    let mut first = gaussian_blur(&base, (s0 * s0 - sigma_have * sigma_have).max(0.0).sqrt());
-    drop(base);
+    let mut first = GrayImage {
+        width: base.width,
+        height: base.height,
+        data: scratch_plane(base.data.len()),
+    };
+    gaussian_blur_into(
+        &base,
+        (s0 * s0 - sigma_have * sigma_have).max(0.0).sqrt(),
+        &mut first,
+    );
+    recycle_plane(base.data);
     let mut octaves = Vec::with_capacity(ss.num_octaves);
     for o in 0..ss.num_octaves {
         if first.width < 8 || first.height < 8 {
@@ -252,6 +266,15 @@ pub fn build_octaves(img: &GrayImage, ss: &ScaleSpace) -> Vec<Octave> {
         });
     }
     octaves
+}
+
+/// Hands the octaves' planes back for the next pyramid built on this thread.
+pub fn recycle_octaves(octaves: Vec<Octave>) {
+    for oct in octaves {
+        for img in oct.gauss.into_iter().chain(oct.dog) {
+            recycle_plane(img.data);
+        }
+    }
 }
 
 #[cfg(test)]

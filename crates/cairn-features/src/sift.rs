@@ -8,8 +8,8 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use crate::FeaturesError;
-use crate::image::{GrayImage, load_gray};
-use crate::pyramid::{Octave, ScaleSpace, build_octaves};
+use crate::image::{GrayImage, load_gray, recycle_plane, scratch_plane};
+use crate::pyramid::{Octave, ScaleSpace, build_octaves, recycle_octaves};
 
 /// Length of a SIFT descriptor.
 pub const DESCRIPTOR_LEN: usize = 128;
@@ -253,7 +253,14 @@ fn extract(
                 ..ss
             })
         })
-        .filter(|(_, cands)| cands.len() > opts.max_num_features);
+        .and_then(|(octaves, cands)| {
+            if cands.len() > opts.max_num_features {
+                Some((octaves, cands))
+            } else {
+                recycle_octaves(octaves);
+                None
+            }
+        });
     let (octaves, mut cands) = match from_octave_0 {
         Some(found) => found,
         None => detect(&ss),
@@ -303,8 +310,11 @@ fn extract(
                 keypoints.push(kp);
                 descriptors.extend_from_slice(&d);
             }
+            recycle_plane(grad.mag);
+            recycle_plane(grad.ang);
         }
     }
+    recycle_octaves(octaves);
     Ok(Features {
         width: w0,
         height: h0,
@@ -368,34 +378,81 @@ fn detect_rows(
         let (d0, d1, d2) = (&oct.dog[s - 1].data, &oct.dog[s].data, &oct.dog[s + 1].data);
         for y in rows {
             let row = y * w;
-            // Branch-free screen (SIMD-friendly): above threshold and beyond the four in-level neighbours.
+            // Branch-free screen (SIMD lanes): above threshold and beyond the four in-level neighbours.
             // Few pixels pass, and only those get the full 26-neighbour test.
-            let c = &d1[row..row + w];
-            let up = &d1[row - w..row];
-            let down = &d1[row + w..row + 2 * w];
-            for x in 1..w - 1 {
-                let v = c[x];
-                let is_max =
-                    (v >= pre) & (v > c[x - 1]) & (v > c[x + 1]) & (v > up[x]) & (v > down[x]);
-                let is_min =
-                    (v <= -pre) & (v < c[x - 1]) & (v < c[x + 1]) & (v < up[x]) & (v < down[x]);
-                mask[x] = (is_max | is_min) as u8;
-            }
-            for x in 1..w - 1 {
-                if mask[x] == 0 {
+            screen_row(
+                &d1[row..row + w],
+                &d1[row - w..row],
+                &d1[row + w..row + 2 * w],
+                pre,
+                &mut mask,
+            );
+            // Eight mask bytes at a time: most words are zero.
+            for (k, word) in mask.chunks(8).enumerate() {
+                let mut bytes = [0u8; 8];
+                bytes[..word.len()].copy_from_slice(word);
+                if u64::from_ne_bytes(bytes) == 0 {
                     continue;
                 }
-                let i = row + x;
-                if !is_extremum(d1[i], i, w, d0, d1, d2) {
-                    continue;
-                }
-                if let Some(c) = refine(oct, oi, s, x, y, ss, opts) {
-                    found.push(c);
+                for (j, &m) in word.iter().enumerate() {
+                    if m == 0 {
+                        continue;
+                    }
+                    let x = 8 * k + j;
+                    let i = row + x;
+                    if !is_extremum(d1[i], i, w, d0, d1, d2) {
+                        continue;
+                    }
+                    if let Some(c) = refine(oct, oi, s, x, y, ss, opts) {
+                        found.push(c);
+                    }
                 }
             }
         }
     }
     found
+}
+
+/// `mask[x] = 1` where `c[x]` passes the screen (|v| ≥ pre and beyond its four in-level neighbours),
+/// 0 elsewhere, the first and last columns included (never candidates).
+fn screen_row(c: &[f32], up: &[f32], down: &[f32], pre: f32, mask: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::pyramid::has_avx512() {
+        // SAFETY: the CPU supports AVX-512 F/BW/VL, checked just above.
+        return unsafe { screen_row_avx512(c, up, down, pre, mask) };
+    } else if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { screen_row_avx2(c, up, down, pre, mask) };
+    }
+    screen_row_impl(c, up, down, pre, mask)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn screen_row_avx512(c: &[f32], up: &[f32], down: &[f32], pre: f32, mask: &mut [u8]) {
+    screen_row_impl(c, up, down, pre, mask)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn screen_row_avx2(c: &[f32], up: &[f32], down: &[f32], pre: f32, mask: &mut [u8]) {
+    screen_row_impl(c, up, down, pre, mask)
+}
+
+#[inline(always)]
+fn screen_row_impl(c: &[f32], up: &[f32], down: &[f32], pre: f32, mask: &mut [u8]) {
+    let w = c.len();
+    let (up, down, mask) = (&up[..w], &down[..w], &mut mask[..w]);
+    mask[0] = 0;
+    mask[w - 1] = 0;
+    let (left, mid, right) = (&c[..w - 2], &c[1..w - 1], &c[2..]);
+    for x in 0..w - 2 {
+        let v = mid[x];
+        let (l, r, u, d) = (left[x], right[x], up[x + 1], down[x + 1]);
+        let is_max = (v >= pre) & (v > l) & (v > r) & (v > u) & (v > d);
+        let is_min = (v <= -pre) & (v < l) & (v < r) & (v < u) & (v < d);
+        mask[x + 1] = (is_max | is_min) as u8;
+    }
 }
 
 #[inline]
@@ -552,8 +609,9 @@ struct Gradient {
 #[inline(never)]
 fn gradient_polar(img: &GrayImage) -> Gradient {
     let (w, h) = (img.width, img.height);
-    let mut mag = vec![0.0f32; w * h];
-    let mut ang = vec![0.0f32; w * h];
+    // Every pixel is written below, so recycled planes need no clearing.
+    let mut mag = scratch_plane(w * h);
+    let mut ang = scratch_plane(w * h);
     mag.par_chunks_mut(w)
         .zip(ang.par_chunks_mut(w))
         .enumerate()
@@ -594,7 +652,19 @@ fn gradient_row_avx2(img: &GrayImage, y: usize, mrow: &mut [f32], arow: &mut [f3
     gradient_row(img, y, mrow, arow)
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn gradient_row_avx512(img: &GrayImage, y: usize, mrow: &mut [f32], arow: &mut [f32]) {
+    gradient_row(img, y, mrow, arow)
+}
+
 fn gradient_row_dispatch(img: &GrayImage, y: usize, mrow: &mut [f32], arow: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::pyramid::has_avx512() {
+        // SAFETY: the CPU supports AVX-512 F/BW/VL, checked just above.
+        unsafe { gradient_row_avx512(img, y, mrow, arow) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
@@ -885,7 +955,11 @@ fn descriptor_impl(
     // branches; the border cells are discarded afterwards.
     const PX: usize = NBP + 2;
     const PT: usize = NBO + 1;
-    let mut hist = [0.0f32; PX * PX * PT];
+    // Two interleaved copies (even and odd pixels of a chunk) so that neighbouring pixels, which mostly
+    // hit the same bins, do not wait on each other's stores; 576 = 512 + 64 entries each so that the
+    // masked index below provably stays in bounds (no checks in the scatter loop).
+    const HLEN: usize = 576;
+    let mut hist2 = [[0.0f32; HLEN]; 2];
     let (st, ct) = angle.sin_cos();
     let inv_sbp = 1.0 / sbp;
     // Window σ = NBP / 2 bins, i.e. 2 · sbp pixels; separable in (x, y) because rotation keeps distances.
@@ -966,9 +1040,10 @@ fn descriptor_impl(
                     v11 * rt,
                 ];
             }
-            for k in 0..n {
-                let b = base_i[k] as usize;
-                let v = &wts[k];
+            for (k, v) in wts.iter().enumerate().take(n) {
+                let hist = &mut hist2[k & 1];
+                // base_i < 260 always (ix, iy ≤ 4, it ≤ 7); the mask only tells the compiler.
+                let b = (base_i[k] & 511) as usize;
                 hist[b] += v[0];
                 hist[b + 1] += v[1];
                 hist[b + PT] += v[2];
@@ -980,6 +1055,10 @@ fn descriptor_impl(
             }
             xs += n as isize;
         }
+    }
+    let mut hist = [0.0f32; PX * PX * PT];
+    for (i, h) in hist.iter_mut().enumerate() {
+        *h = hist2[0][i] + hist2[1][i];
     }
     let mut d = [0.0f32; DESCRIPTOR_LEN];
     for by in 0..NBP {
