@@ -231,12 +231,14 @@ mod tests {
     #[test]
     fn field_gradients_match_finite_differences() {
         for preset in [MlpPreset::Course, MlpPreset::Paper] {
-            let field = VanillaField::new(VanillaConfig {
+            let mut field = VanillaField::new(VanillaConfig {
                 preset,
                 width: 6,
                 pos_bands: 3,
                 dir_bands: 2,
             });
+            // Finite differences need the f32 products.
+            field.mlp.backend = crate::gemm::Backend::F32;
             let n = 5;
             let mut rng = ChaCha8Rng::seed_from_u64(9);
             let mut params = vec![0.0; field.num_params()];

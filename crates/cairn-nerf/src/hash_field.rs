@@ -202,7 +202,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     fn small() -> HashField {
-        HashField::new(HashFieldConfig {
+        let mut field = HashField::new(HashFieldConfig {
             grid: HashGridConfig {
                 levels: 4,
                 features_per_level: 2,
@@ -214,7 +214,10 @@ mod tests {
             geo_features: 4,
             bound: 1.0,
         })
-        .unwrap()
+        .unwrap();
+        // Finite differences need the f32 products.
+        field.mlp.backend = crate::gemm::Backend::F32;
+        field
     }
 
     /// A scalar loss of the outputs with fixed random weights, and its gradients.

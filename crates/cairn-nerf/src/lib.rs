@@ -17,6 +17,7 @@ pub mod checkpoint;
 pub mod encoding;
 mod error;
 pub mod field;
+pub mod gemm;
 pub mod hash_field;
 pub mod hash_grid;
 pub mod metrics;

@@ -14,6 +14,54 @@ use faer::{Accum, MatMut, MatRef, Par, linalg::matmul::matmul};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::gemm::{self, Backend, Out, View};
+
+/// Layers narrower than this stay on the f32 path (a 1- or 3-wide head would be mostly tile padding).
+const AMX_MIN_OUT: usize = 16;
+/// Sources per layer the AMX path takes in one product.
+const MAX_SOURCES: usize = 4;
+
+const EMPTY: View<'static> = View {
+    data: &[],
+    mask: None,
+    rows: 0,
+    cols: 0,
+    rs: 1,
+    cs: 1,
+};
+
+/// `Σ col ⊙ [mask > 0]` in 16 lanes (vectorises; the order is fixed, so the result is deterministic).
+fn col_sum(col: &[f32], mask: Option<&[f32]>) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let mut tail = 0.0f32;
+    match mask {
+        None => {
+            let mut it = col.chunks_exact(16);
+            for c in &mut it {
+                for (a, &v) in acc.iter_mut().zip(c) {
+                    *a += v;
+                }
+            }
+            tail += it.remainder().iter().sum::<f32>();
+        }
+        Some(m) => {
+            let mut it = col.chunks_exact(16).zip(m.chunks_exact(16));
+            for (c, mm) in &mut it {
+                for ((a, &v), &y) in acc.iter_mut().zip(c).zip(mm) {
+                    *a += if y > 0.0 { v } else { 0.0 };
+                }
+            }
+            let r = col.len() / 16 * 16;
+            for (&v, &y) in col[r..].iter().zip(&m[r..col.len()]) {
+                if y > 0.0 {
+                    tail += v;
+                }
+            }
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// Where a layer reads from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Src {
@@ -44,6 +92,8 @@ pub struct Mlp {
     /// Per layer: the offset of each source's weight block, then of the bias.
     offsets: Vec<(Vec<usize>, usize)>,
     num_params: usize,
+    /// The products' kernels: [`Backend::auto`] unless set.
+    pub backend: Backend,
 }
 
 impl Mlp {
@@ -73,6 +123,7 @@ impl Mlp {
             layers,
             offsets,
             num_params: off,
+            backend: Backend::auto(),
         }
     }
 
@@ -110,6 +161,30 @@ impl Mlp {
             let (done, rest) = ws.y.split_at_mut(k);
             let y = &mut rest[0][..l.out * n];
             let bias = &params[*b_off..*b_off + l.out];
+            if self.use_amx(l) {
+                let mut segs = [(EMPTY, EMPTY); MAX_SOURCES];
+                for ((seg, &s), &o) in segs.iter_mut().zip(&l.sources).zip(w_offs) {
+                    let width = self.src_width(s);
+                    let x: &[f32] = match s {
+                        Src::Input(i) => &ws.inputs[i][..width * n],
+                        Src::Layer(j) => &done[j][..width * n],
+                    };
+                    let w = &params[o..o + width * l.out];
+                    *seg = (
+                        View::col_major(w, width, l.out, width).transpose(),
+                        View::col_major(x, n, width, n).transpose(),
+                    );
+                }
+                let out = Out {
+                    dst: y,
+                    ldc: n,
+                    accumulate: false,
+                    bias: Some(bias),
+                    relu: l.act == Act::Relu,
+                };
+                gemm::product_n(&segs[..l.sources.len()], l.out, n, out, &mut ws.scratch);
+                continue;
+            }
             for (j, col) in y.chunks_exact_mut(n).enumerate() {
                 col.fill(bias[j]);
             }
@@ -133,6 +208,10 @@ impl Mlp {
         }
     }
 
+    fn use_amx(&self, l: &LayerSpec) -> bool {
+        self.backend == Backend::Amx && l.out >= AMX_MIN_OUT && l.sources.len() <= MAX_SOURCES
+    }
+
     /// Backward pass: `ws.dy[k]` of the output layers must hold `dL/dy`, every other `dy` zero (see
     /// [`MlpWorkspace::zero_grads`]). Accumulates `dL/dθ` into `grads` and, for inputs marked in
     /// `ws.want_input_grad`, `dL/dx` into `ws.d_inputs`.
@@ -142,6 +221,52 @@ impl Mlp {
             let (w_offs, b_off) = &self.offsets[k];
             let mut dz = std::mem::take(&mut ws.dy[k]);
             let dzs = &mut dz[..l.out * n];
+            if self.use_amx(l) {
+                let y = &ws.y[k][..l.out * n];
+                let mask = (l.act == Act::Relu).then_some(y);
+                let gb = &mut grads[*b_off..*b_off + l.out];
+                for (j, g) in gb.iter_mut().enumerate() {
+                    *g += col_sum(
+                        &dzs[j * n..(j + 1) * n],
+                        mask.map(|m| &m[j * n..(j + 1) * n]),
+                    );
+                }
+                let mut dzv = View::col_major(dzs, n, l.out, n);
+                if let Some(m) = mask {
+                    dzv = dzv.masked(m);
+                }
+                for (&s, &o) in l.sources.iter().zip(w_offs) {
+                    let width = self.src_width(s);
+                    let x: &[f32] = match s {
+                        Src::Input(i) => &ws.inputs[i][..width * n],
+                        Src::Layer(j) => &ws.y[j][..width * n],
+                    };
+                    let segs = [(dzv.transpose(), View::col_major(x, n, width, n))];
+                    let gw = &mut grads[o..o + width * l.out];
+                    gemm::product_k(&segs, l.out, width, gw, width, &mut ws.scratch);
+                    let dx: Option<&mut [f32]> = match s {
+                        Src::Layer(j) => Some(&mut ws.dy[j][..width * n]),
+                        Src::Input(i) if ws.want_input_grad[i] => {
+                            Some(&mut ws.d_inputs[i][..width * n])
+                        }
+                        Src::Input(_) => None,
+                    };
+                    if let Some(dx) = dx {
+                        let w = &params[o..o + width * l.out];
+                        let segs = [(View::col_major(w, width, l.out, width), dzv.transpose())];
+                        let out = Out {
+                            dst: dx,
+                            ldc: n,
+                            accumulate: true,
+                            bias: None,
+                            relu: false,
+                        };
+                        gemm::product_n(&segs, width, n, out, &mut ws.scratch);
+                    }
+                }
+                ws.dy[k] = dz;
+                continue;
+            }
             if l.act == Act::Relu {
                 let y = &ws.y[k][..l.out * n];
                 for (d, &v) in dzs.iter_mut().zip(y) {
@@ -152,7 +277,7 @@ impl Mlp {
             }
             let gb = &mut grads[*b_off..*b_off + l.out];
             for (j, col) in dzs.chunks_exact(n).enumerate() {
-                gb[j] += col.iter().sum::<f32>();
+                gb[j] += col_sum(col, None);
             }
             let dzm = MatRef::from_column_major_slice(&dzs[..], n, l.out);
             for (&s, &o) in l.sources.iter().zip(w_offs) {
@@ -197,6 +322,8 @@ pub struct MlpWorkspace {
     /// Layer outputs (after the activation).
     pub y: Vec<Vec<f32>>,
     pub dy: Vec<Vec<f32>>,
+    /// Packing buffers of the AMX products.
+    pub scratch: gemm::Scratch,
 }
 
 impl MlpWorkspace {
@@ -224,6 +351,7 @@ impl MlpWorkspace {
                 .iter()
                 .map(|l| vec![0.0; l.out * capacity])
                 .collect(),
+            scratch: gemm::Scratch::default(),
         }
     }
 
@@ -254,7 +382,7 @@ mod tests {
     /// central differences of `L = Σ g ⊙ y_out` (in f64 accumulation of the f32 network).
     #[test]
     fn gradients_match_finite_differences() {
-        let mlp = Mlp::new(
+        let mut mlp = Mlp::new(
             vec![4, 3],
             vec![
                 LayerSpec {
@@ -279,6 +407,7 @@ mod tests {
                 },
             ],
         );
+        mlp.backend = Backend::F32;
         let n = 7;
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut params = vec![0.0; mlp.num_params()];
@@ -343,6 +472,99 @@ mod tests {
                 (fd - dx1[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
                 "x1 {i}: {} vs {fd}",
                 dx1[i]
+            );
+        }
+    }
+
+    /// The AMX path against the f32 path on a course-like network (two sources, 63/27-wide inputs, a
+    /// 1-wide and a 3-wide head on the f32 path, ReLU masks): no further from it than the f32 path itself
+    /// moves when the parameters are perturbed at bf16's precision.
+    #[test]
+    fn amx_matches_f32_path() {
+        if !gemm::amx_available() {
+            eprintln!("no AMX on this machine: skipping");
+            return;
+        }
+        let relu = |sources, out| LayerSpec {
+            sources,
+            out,
+            act: Act::Relu,
+        };
+        let mut mlp = Mlp::new(
+            vec![63, 27],
+            vec![
+                relu(vec![Src::Input(0)], 64),
+                relu(vec![Src::Layer(0)], 48),
+                LayerSpec {
+                    sources: vec![Src::Layer(1)],
+                    out: 1,
+                    act: Act::None,
+                },
+                relu(vec![Src::Layer(1), Src::Input(1)], 64),
+                LayerSpec {
+                    sources: vec![Src::Layer(3)],
+                    out: 3,
+                    act: Act::None,
+                },
+            ],
+        );
+        let n = 300;
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut params = vec![0.0; mlp.num_params()];
+        mlp.init_params(&mut params, &mut rng);
+        for p in params.iter_mut() {
+            *p += rng.random_range(-0.05..0.05);
+        }
+        let x0: Vec<f32> = (0..63 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let x1: Vec<f32> = (0..27 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let g2: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let g4: Vec<f32> = (0..3 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let params0 = params.clone();
+        let mut run = |backend, noise: f32| {
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let params: Vec<f32> = params0
+                .iter()
+                .map(|p| p * (1.0 + noise * rng.random_range(-1.0..1.0f32)))
+                .collect();
+            mlp.backend = backend;
+            let mut ws = MlpWorkspace::new(&mlp, n);
+            ws.want_input_grad = vec![true, true];
+            ws.inputs[0].copy_from_slice(&x0);
+            ws.inputs[1].copy_from_slice(&x1);
+            mlp.forward(&params, &mut ws, n);
+            ws.zero_grads(&mlp, n);
+            ws.dy[2].copy_from_slice(&g2);
+            ws.dy[4].copy_from_slice(&g4);
+            let mut grads = vec![0.0; mlp.num_params()];
+            mlp.backward(&params, &mut ws, n, &mut grads);
+            (
+                ws.y[2].clone(),
+                ws.y[4].clone(),
+                grads,
+                ws.d_inputs[0].clone(),
+            )
+        };
+        let (s32, c32, g32, d32) = run(Backend::F32, 0.0);
+        let (s16, c16, g16, d16) = run(Backend::Amx, 0.0);
+        let (sp, cp, gp, dp) = run(Backend::F32, 1.0 / 256.0);
+        // Relative RMS difference. Gradients through ReLUs and sums with cancellation are ill-conditioned
+        // (the first layers' weight gradients move by ~10 % when the parameters move by 2^-8), so the
+        // yardstick is the f32 path on parameters perturbed by a relative 2^-8 (bf16's rounding).
+        let rel = |a: &[f32], b: &[f32]| {
+            let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+            let den: f64 = a.iter().map(|x| (*x as f64).powi(2)).sum();
+            (num / den.max(1e-30)).sqrt()
+        };
+        for (name, a, b, p) in [
+            ("sigma", &s32, &s16, &sp),
+            ("rgb", &c32, &c16, &cp),
+            ("grads", &g32, &g16, &gp),
+            ("d_input", &d32, &d16, &dp),
+        ] {
+            let (e, e_ref) = (rel(a, b), rel(a, p));
+            assert!(
+                e < 1.5 * e_ref + 1e-3,
+                "{name}: AMX differs by {e} (relative RMS), perturbed f32 by {e_ref}"
             );
         }
     }
