@@ -368,12 +368,140 @@ struct ColTop {
     idx: Vec<u32>,
 }
 
+/// Per row of a row group, the best two dot products and the best's column in each of the 32 lanes
+/// (lane = column mod 32).
+struct RowLanes {
+    best: [[i32; TC]; TR],
+    second: [[i32; TC]; TR],
+    idx: [[u32; TC]; TR],
+}
+
+impl RowLanes {
+    const EMPTY: RowLanes = RowLanes {
+        best: [[i32::MIN; TC]; TR],
+        second: [[i32::MIN; TC]; TR],
+        idx: [[u32::MAX; TC]; TR],
+    };
+
+    /// Adds the products `out` of rows `g..g + nr` with columns `c0..c0 + valid` to the row and column
+    /// maxima. (The lane loops index several arrays at once, which is what lets them vectorise.)
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn update(
+        &mut self,
+        col: &mut ColTop,
+        out: &mut [[i32; TC]; TR],
+        g: usize,
+        nr: usize,
+        c0: usize,
+        valid: usize,
+    ) {
+        if valid < TC {
+            // Padding columns can never win: the smallest value leaves every maximum as it was.
+            for o in out.iter_mut() {
+                o[valid..].fill(i32::MIN);
+            }
+        }
+        // The tile's best two per column over its rows (in registers), merged into `col` once.
+        let mut tb = [i32::MIN; TC];
+        let mut ts = [i32::MIN; TC];
+        let mut ti = [0u32; TC];
+        for r in 0..nr {
+            let o = &out[r];
+            let (b_, s_, i_) = (&mut self.best[r], &mut self.second[r], &mut self.idx[r]);
+            for l in 0..TC {
+                let v = o[l];
+                let gt = v > b_[l];
+                s_[l] = s_[l].max(b_[l].min(v));
+                i_[l] = if gt { (c0 + l) as u32 } else { i_[l] };
+                b_[l] = b_[l].max(v);
+            }
+            let row = (g + r) as u32;
+            for l in 0..TC {
+                // Strictly greater: a tie keeps the earlier row, as a sequential scan would.
+                let v = o[l];
+                let gt = v > tb[l];
+                ts[l] = ts[l].max(tb[l].min(v));
+                ti[l] = if gt { row } else { ti[l] };
+                tb[l] = tb[l].max(v);
+            }
+        }
+        // Fixed-size views: with slice lengths unknown to it, the compiler leaves this loop scalar.
+        let cb: &mut [i32; TC] = (&mut col.best[c0..c0 + TC]).try_into().unwrap();
+        let cs: &mut [i32; TC] = (&mut col.second[c0..c0 + TC]).try_into().unwrap();
+        let ci: &mut [u32; TC] = (&mut col.idx[c0..c0 + TC]).try_into().unwrap();
+        for l in 0..TC {
+            // The earlier rows win ties; the second is the larger of the loser's best and the winner's
+            // second.
+            // (Masks rather than `if`: the compiler turns a select of two loads into a load from a
+            // selected address, which does not vectorise.)
+            let gt = -((tb[l] > cb[l]) as i32);
+            let s_ = (ts[l] & gt) | (cs[l] & !gt);
+            cs[l] = cb[l].min(tb[l]).max(s_);
+            ci[l] = (ti[l] & gt as u32) | (ci[l] & !gt as u32);
+            cb[l] = cb[l].max(tb[l]);
+        }
+    }
+
+    /// The best two over the lanes of the first `nr` rows, appended to `row_top`.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn finish(&self, nr: usize, row_top: &mut Vec<Top2>) {
+        for r in 0..nr {
+            let (rb, rs, ri) = (&self.best[r], &self.second[r], &self.idx[r]);
+            let best = rb.iter().copied().max().unwrap_or(i32::MIN);
+            // Among lanes holding the best, the smallest column: the first in a sequential scan.
+            let (mut idx, mut lane) = (u32::MAX, 0);
+            for l in 0..TC {
+                if rb[l] == best && ri[l] < idx {
+                    idx = ri[l];
+                    lane = l;
+                }
+            }
+            let mut second = rs.iter().copied().max().unwrap_or(i32::MIN);
+            for l in 0..TC {
+                if l != lane {
+                    second = second.max(rb[l]);
+                }
+            }
+            row_top.push(Top2 { best, second, idx });
+        }
+    }
+}
+
+impl ColTop {
+    fn new(b: &DescriptorMatrix) -> ColTop {
+        let ncol = b.tiles() * TC;
+        ColTop {
+            best: vec![i32::MIN; ncol],
+            second: vec![i32::MIN; ncol],
+            idx: vec![u32::MAX; ncol],
+        }
+    }
+}
+
+/// Rows `g..g + nr` of `a`, zero-padded to a whole group, with their biases and top-bit flags.
+#[inline(always)]
+fn row_group(
+    a: &DescriptorMatrix,
+    g: usize,
+    nr: usize,
+    a8: &mut [u8; TR * DESCRIPTOR_LEN],
+) -> ([i32; TR], [bool; TR]) {
+    a8.fill(0);
+    a8[..nr * DESCRIPTOR_LEN]
+        .copy_from_slice(&a.raw[g * DESCRIPTOR_LEN..(g + nr) * DESCRIPTOR_LEN]);
+    let mut bias = [0i32; TR];
+    let mut high = [false; TR];
+    bias[..nr].copy_from_slice(&a.bias[g..g + nr]);
+    high[..nr].copy_from_slice(&a.high[g..g + nr]);
+    (bias, high)
+}
+
 /// The best two dot products of rows `r0..r1` of `a` (against all of `b`) and of every column of `b`
 /// (against those rows), from tiles `tile` fills. Inlined into each kernel's `target_feature` wrapper, so
-/// the bookkeeping is compiled with the same instruction set. (The lane loops index several arrays at
-/// once, which is what lets them vectorise.)
+/// the bookkeeping is compiled with the same instruction set.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)]
 fn block(
     a: &DescriptorMatrix,
     b: &DescriptorMatrix,
@@ -381,30 +509,15 @@ fn block(
     r1: usize,
     tile: impl Fn(&TileArgs, &mut [[i32; TC]; TR]),
 ) -> (Vec<Top2>, ColTop) {
-    let tiles = b.tiles();
-    let ncol = tiles * TC;
-    let mut col = ColTop {
-        best: vec![i32::MIN; ncol],
-        second: vec![i32::MIN; ncol],
-        idx: vec![u32::MAX; ncol],
-    };
+    let mut col = ColTop::new(b);
     let mut row_top = Vec::with_capacity(r1 - r0);
     let mut a8 = [0u8; TR * DESCRIPTOR_LEN];
     let mut out = [[0i32; TC]; TR];
     for g in (r0..r1).step_by(TR) {
         let nr = TR.min(r1 - g);
-        a8.fill(0);
-        a8[..nr * DESCRIPTOR_LEN]
-            .copy_from_slice(&a.raw[g * DESCRIPTOR_LEN..(g + nr) * DESCRIPTOR_LEN]);
-        let mut bias = [0i32; TR];
-        let mut high = [false; TR];
-        bias[..nr].copy_from_slice(&a.bias[g..g + nr]);
-        high[..nr].copy_from_slice(&a.high[g..g + nr]);
-        // Per row, the best two and the best's column in each of the 32 lanes (lane = column mod 32).
-        let mut rb = [[i32::MIN; TC]; TR];
-        let mut rs = [[i32::MIN; TC]; TR];
-        let mut ri = [[u32::MAX; TC]; TR];
-        for t in 0..tiles {
+        let (bias, high) = row_group(a, g, nr, &mut a8);
+        let mut lanes = RowLanes::EMPTY;
+        for t in 0..b.tiles() {
             let c0 = t * TC;
             let valid = TC.min(b.rows - c0);
             let args = TileArgs {
@@ -415,54 +528,9 @@ fn block(
                 braw: &b.raw[c0 * DESCRIPTOR_LEN..(c0 + valid) * DESCRIPTOR_LEN],
             };
             tile(&args, &mut out);
-            if valid < TC {
-                // Padding columns can never win: the smallest value leaves every maximum as it was.
-                for o in &mut out {
-                    o[valid..].fill(i32::MIN);
-                }
-            }
-            for r in 0..nr {
-                let o = &out[r];
-                let (b_, s_, i_) = (&mut rb[r], &mut rs[r], &mut ri[r]);
-                for l in 0..TC {
-                    let v = o[l];
-                    let gt = v > b_[l];
-                    s_[l] = s_[l].max(b_[l].min(v));
-                    i_[l] = if gt { (c0 + l) as u32 } else { i_[l] };
-                    b_[l] = b_[l].max(v);
-                }
-                let row = (g + r) as u32;
-                let cb = &mut col.best[c0..c0 + TC];
-                let cs = &mut col.second[c0..c0 + TC];
-                let ci = &mut col.idx[c0..c0 + TC];
-                for l in 0..TC {
-                    // Strictly greater: a tie keeps the earlier row, as a sequential scan would.
-                    let v = o[l];
-                    let gt = v > cb[l];
-                    cs[l] = cs[l].max(cb[l].min(v));
-                    ci[l] = if gt { row } else { ci[l] };
-                    cb[l] = cb[l].max(v);
-                }
-            }
+            lanes.update(&mut col, &mut out, g, nr, c0, valid);
         }
-        for r in 0..nr {
-            let best = rb[r].iter().copied().max().unwrap_or(i32::MIN);
-            // Among lanes holding the best, the smallest column: the first in a sequential scan.
-            let (mut idx, mut lane) = (u32::MAX, 0);
-            for l in 0..TC {
-                if rb[r][l] == best && ri[r][l] < idx {
-                    idx = ri[r][l];
-                    lane = l;
-                }
-            }
-            let mut second = rs[r].iter().copied().max().unwrap_or(i32::MIN);
-            for l in 0..TC {
-                if l != lane {
-                    second = second.max(rb[r][l]);
-                }
-            }
-            row_top.push(Top2 { best, second, idx });
-        }
+        lanes.finish(nr, &mut row_top);
     }
     (row_top, col)
 }
