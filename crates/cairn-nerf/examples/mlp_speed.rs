@@ -152,9 +152,16 @@ fn main() {
     let n = *args.first().unwrap_or(&4096);
     let iters = *args.get(1).unwrap_or(&20);
     println!("AMX available: {}", gemm::amx_available());
-    field_speed(Backend::F32, n, iters);
-    if gemm::amx_available() {
+    // MLP_SPEED_ONLY=amx|f32 times that field alone (for `perf`).
+    let only = std::env::var("MLP_SPEED_ONLY").unwrap_or_default();
+    if only != "amx" {
+        field_speed(Backend::F32, n, iters);
+    }
+    if gemm::amx_available() && only != "f32" {
         field_speed(Backend::Amx, n, iters);
+    }
+    if !only.is_empty() {
+        return;
     }
     product_speed(n, 256, 256, iters);
     product_speed(n, 63, 256, iters);

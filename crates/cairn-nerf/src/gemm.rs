@@ -255,12 +255,20 @@ fn pack_b_tile(b: &View, k0: usize, n0: usize, dst: &mut [u16]) {
             }
         }
     } else if full && b.rs == 1 && b.mask.is_none() {
-        for j in 0..16 {
+        // Each column's 32 values become 16 words (pairs of k), then a 16 × 16 word transpose.
+        let mut words = [[0u32; 16]; 16];
+        for (j, w) in words.iter_mut().enumerate() {
             let o = k0 + (n0 + j) * b.cs;
             let col = &b.data[o..o + 32];
-            for r in 0..16 {
-                dst[r * 32 + 2 * j] = bf16(col[2 * r]);
-                dst[r * 32 + 2 * j + 1] = bf16(col[2 * r + 1]);
+            for (r, w) in w.iter_mut().enumerate() {
+                *w = bf16(col[2 * r]) as u32 | (bf16(col[2 * r + 1]) as u32) << 16;
+            }
+        }
+        for r in 0..16 {
+            for j in 0..16 {
+                let w = words[j][r];
+                dst[r * 32 + 2 * j] = w as u16;
+                dst[r * 32 + 2 * j + 1] = (w >> 16) as u16;
             }
         }
     } else {
@@ -284,6 +292,54 @@ fn pack_a_avx512(a: &View, m0: usize, k0: usize, dst: &mut [u16]) {
 #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
 fn pack_b_avx512(b: &View, k0: usize, n0: usize, dst: &mut [u16]) {
     pack_b_tile(b, k0, n0, dst)
+}
+
+/// `Σ col ⊙ [mask > 0]` (the bias gradient of a ReLU layer) in 16 lanes, compiled for AVX-512 where
+/// the CPU has it; the summation order is fixed, so the result is deterministic.
+pub fn col_sum(col: &[f32], mask: Option<&[f32]>) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if amx_available() {
+        // SAFETY: AMX implies AVX-512F/BW/VL (checked in `detect`).
+        return unsafe { col_sum_avx512(col, mask) };
+    }
+    col_sum_lanes(col, mask)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn col_sum_avx512(col: &[f32], mask: Option<&[f32]>) -> f32 {
+    col_sum_lanes(col, mask)
+}
+
+#[inline(always)]
+fn col_sum_lanes(col: &[f32], mask: Option<&[f32]>) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let mut tail = 0.0f32;
+    match mask {
+        None => {
+            let mut it = col.chunks_exact(16);
+            for c in &mut it {
+                for (a, &v) in acc.iter_mut().zip(c) {
+                    *a += v;
+                }
+            }
+            tail += it.remainder().iter().sum::<f32>();
+        }
+        Some(m) => {
+            let m = &m[..col.len()];
+            let mut it = col.chunks_exact(16).zip(m.chunks_exact(16));
+            for (c, mm) in &mut it {
+                for ((a, &v), &y) in acc.iter_mut().zip(c).zip(mm) {
+                    *a += masked(v, y);
+                }
+            }
+            let r = col.len() / 16 * 16;
+            for (&v, &y) in col[r..].iter().zip(&m[r..]) {
+                tail += masked(v, y);
+            }
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Reusable packing buffers (they grow on first use, then stay).
@@ -372,16 +428,17 @@ pub fn product_n(segs: &[(View, View)], m: usize, n: usize, mut out: Out, scratc
     while n0 < n {
         let nc = CHUNK.min(n - n0);
         let nb_chunk = nc.div_ceil(16);
-        // B: tile (nb, kb) of this chunk at (nb * kb_total + kb) * TILE.
-        for nb in 0..nb_chunk {
-            let mut kb = 0;
-            for ((_, b), &nk) in segs.iter().zip(&kbs) {
-                for t in 0..nk {
+        // B: tile (nb, kb) of this chunk at (nb * kb_total + kb) * TILE; nb innermost, so consecutive
+        // tiles read consecutive columns of the same rows.
+        let mut kb = 0;
+        for ((_, b), &nk) in segs.iter().zip(&kbs) {
+            for t in 0..nk {
+                for nb in 0..nb_chunk {
                     let dst = &mut scratch.b[(nb * kb_total + kb) * TILE..];
                     // SAFETY: as for A.
                     unsafe { pack_b_avx512(b, t * 32, n0 + nb * 16, dst) };
-                    kb += 1;
                 }
+                kb += 1;
             }
         }
         let mut guard = TileGuard::new();
@@ -392,7 +449,8 @@ pub fn product_n(segs: &[(View, View)], m: usize, n: usize, mut out: Out, scratc
                 let a = &scratch.a[mb * kb_total * TILE..(mb + mr) * kb_total * TILE];
                 let b = &scratch.b[nb * kb_total * TILE..(nb + nr) * kb_total * TILE];
                 guard.block(a, b, kb_total, mr, nr, &mut block, 32, false);
-                epilogue(&block, mb * 16, n0 + nb * 16, m, n, &mut out);
+                // SAFETY: AMX (checked above) implies AVX-512F/BW/VL (checked in `detect`).
+                unsafe { epilogue_avx512(&block, mb * 16, n0 + nb * 16, m, n, &mut out) };
             }
         }
         drop(guard);
@@ -401,7 +459,11 @@ pub fn product_n(segs: &[(View, View)], m: usize, n: usize, mut out: Out, scratc
 }
 
 /// Writes a finished 32 × 32 block of `C` (row-major, leading dimension 32) whose corner is `(i0, j0)`.
-fn epilogue(block: &[f32; 1024], i0: usize, j0: usize, m: usize, n: usize, out: &mut Out) {
+#[cfg_attr(
+    target_arch = "x86_64",
+    target_feature(enable = "avx512f,avx512bw,avx512vl")
+)]
+fn epilogue_avx512(block: &[f32; 1024], i0: usize, j0: usize, m: usize, n: usize, out: &mut Out) {
     let rows = (m - i0).min(32);
     let cols = (n - j0).min(32);
     let dst = &mut *out.dst;

@@ -30,38 +30,6 @@ const EMPTY: View<'static> = View {
     cs: 1,
 };
 
-/// `Σ col ⊙ [mask > 0]` in 16 lanes (vectorises; the order is fixed, so the result is deterministic).
-fn col_sum(col: &[f32], mask: Option<&[f32]>) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let mut tail = 0.0f32;
-    match mask {
-        None => {
-            let mut it = col.chunks_exact(16);
-            for c in &mut it {
-                for (a, &v) in acc.iter_mut().zip(c) {
-                    *a += v;
-                }
-            }
-            tail += it.remainder().iter().sum::<f32>();
-        }
-        Some(m) => {
-            let mut it = col.chunks_exact(16).zip(m.chunks_exact(16));
-            for (c, mm) in &mut it {
-                for ((a, &v), &y) in acc.iter_mut().zip(c).zip(mm) {
-                    *a += if y > 0.0 { v } else { 0.0 };
-                }
-            }
-            let r = col.len() / 16 * 16;
-            for (&v, &y) in col[r..].iter().zip(&m[r..col.len()]) {
-                if y > 0.0 {
-                    tail += v;
-                }
-            }
-        }
-    }
-    acc.iter().sum::<f32>() + tail
-}
-
 /// Where a layer reads from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Src {
@@ -226,7 +194,7 @@ impl Mlp {
                 let mask = (l.act == Act::Relu).then_some(y);
                 let gb = &mut grads[*b_off..*b_off + l.out];
                 for (j, g) in gb.iter_mut().enumerate() {
-                    *g += col_sum(
+                    *g += gemm::col_sum(
                         &dzs[j * n..(j + 1) * n],
                         mask.map(|m| &m[j * n..(j + 1) * n]),
                     );
@@ -277,7 +245,7 @@ impl Mlp {
             }
             let gb = &mut grads[*b_off..*b_off + l.out];
             for (j, col) in dzs.chunks_exact(n).enumerate() {
-                gb[j] += col_sum(col, None);
+                gb[j] += gemm::col_sum(col, None);
             }
             let dzm = MatRef::from_column_major_slice(&dzs[..], n, l.out);
             for (&s, &o) in l.sources.iter().zip(w_offs) {
