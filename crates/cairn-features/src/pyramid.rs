@@ -98,36 +98,88 @@ fn blur_impl(src: &GrayImage, sigma: f32, out: &mut GrayImage, dog: Option<&mut 
 /// give identical bits).
 #[inline(always)]
 fn blur_band(src: &GrayImage, k: &[f32], y0: usize, dst: &mut [f32], dog: &mut [f32]) {
+    // No fused multiply-adds: the SIMD and the plain builds give the same bits (FMA measured no faster,
+    // the passes are bound by loads).
+    let madd = |acc: f32, ki: f32, s: f32| acc + ki * s;
     let (w, h) = (src.width, src.height);
     let r = k.len() - 1;
     // One vertical-then-horizontal pass per output row; `col` holds the vertically blurred row with
-    // `r` replicated pixels on each side so the horizontal taps need no bounds logic.
+    // `r` replicated pixels on each side so the horizontal taps need no bounds logic. Both passes run over
+    // strips of `STRIP` columns whose sums stay in registers across the taps; the operations on each
+    // pixel, and their order, are those of a plain loop.
+    const STRIP: usize = 64;
     let mut col = vec![0.0f32; w + 2 * r];
+    let mut ups: Vec<&[f32]> = Vec::with_capacity(r + 1);
+    let mut downs: Vec<&[f32]> = Vec::with_capacity(r + 1);
+    let strips = w / STRIP * STRIP;
     for (dy, out_row) in dst.chunks_exact_mut(w).enumerate() {
         let y = y0 + dy;
-        let mid = &mut col[r..r + w];
         let c = src.row(y);
-        for (m, &v) in mid.iter_mut().zip(c) {
-            *m = k[0] * v;
+        ups.clear();
+        downs.clear();
+        for i in 0..=r {
+            ups.push(src.row(y.saturating_sub(i)));
+            downs.push(src.row((y + i).min(h - 1)));
         }
-        for (i, &ki) in k.iter().enumerate().skip(1) {
-            let up = src.row(y.saturating_sub(i));
-            let down = src.row((y + i).min(h - 1));
-            for ((m, &a), &b) in mid.iter_mut().zip(up).zip(down) {
-                *m += ki * (a + b);
+        {
+            let mid = &mut col[r..r + w];
+            for x in (0..strips).step_by(STRIP) {
+                let mut acc = [0.0f32; STRIP];
+                for (a, &v) in acc.iter_mut().zip(&c[x..x + STRIP]) {
+                    *a = k[0] * v;
+                }
+                for i in 1..=r {
+                    let ki = k[i];
+                    let (u, d) = (&ups[i][x..x + STRIP], &downs[i][x..x + STRIP]);
+                    for ((a, &p), &q) in acc.iter_mut().zip(u).zip(d) {
+                        *a = madd(*a, ki, p + q);
+                    }
+                }
+                mid[x..x + STRIP].copy_from_slice(&acc);
+            }
+            let tail = &mut mid[strips..];
+            for (m, &v) in tail.iter_mut().zip(&c[strips..]) {
+                *m = k[0] * v;
+            }
+            for i in 1..=r {
+                let ki = k[i];
+                for ((m, &a), &b) in tail
+                    .iter_mut()
+                    .zip(&ups[i][strips..])
+                    .zip(&downs[i][strips..])
+                {
+                    *m = madd(*m, ki, a + b);
+                }
             }
         }
         let (left, right) = (col[r], col[r + w - 1]);
         col[..r].fill(left);
         col[r + w..].fill(right);
-        for (x, o) in out_row.iter_mut().enumerate() {
-            *o = k[0] * col[x + r];
+        for x in (0..strips).step_by(STRIP) {
+            let mut acc = [0.0f32; STRIP];
+            for (a, &v) in acc.iter_mut().zip(&col[r + x..r + x + STRIP]) {
+                *a = k[0] * v;
+            }
+            for i in 1..=r {
+                let ki = k[i];
+                let p = &col[r + x - i..r + x - i + STRIP];
+                let q = &col[r + x + i..r + x + i + STRIP];
+                for ((a, &p), &q) in acc.iter_mut().zip(p).zip(q) {
+                    *a = madd(*a, ki, p + q);
+                }
+            }
+            out_row[x..x + STRIP].copy_from_slice(&acc);
         }
-        for (i, &ki) in k.iter().enumerate().skip(1) {
-            let a = &col[r - i..r - i + w];
-            let b = &col[r + i..r + i + w];
-            for ((o, &p), &q) in out_row.iter_mut().zip(a).zip(b) {
-                *o += ki * (p + q);
+        let tail = &mut out_row[strips..];
+        for (x, o) in tail.iter_mut().enumerate() {
+            *o = k[0] * col[strips + x + r];
+        }
+        for i in 1..=r {
+            let ki = k[i];
+            let a = &col[strips + r - i..r - i + w];
+            let b = &col[strips + r + i..r + i + w];
+            for ((o, &p), &q) in tail.iter_mut().zip(a).zip(b) {
+                *o = madd(*o, ki, p + q);
             }
         }
         if !dog.is_empty() {

@@ -743,6 +743,28 @@ fn orientations_avx2(
     orientations_impl(grad, w, h, c, out)
 }
 
+/// Asks the CPU to bring `mag[i0..=i1]` and `ang[i0..=i1]` into cache (a hint; nothing on other CPUs).
+#[inline(always)]
+fn prefetch_span(mag: &[f32], ang: &[f32], i0: usize, i1: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let i1 = i1.min(mag.len().min(ang.len()).saturating_sub(1));
+        let mut i = i0;
+        while i <= i1 {
+            // SAFETY: prefetching is a hint that never faults; the addresses lie inside the planes.
+            #[allow(unused_unsafe)]
+            unsafe {
+                use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+                _mm_prefetch::<_MM_HINT_T0>(mag.as_ptr().add(i) as *const i8);
+                _mm_prefetch::<_MM_HINT_T0>(ang.as_ptr().add(i) as *const i8);
+            }
+            i += 16;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (mag, ang, i0, i1);
+}
+
 /// Pixels per chunk of the branch-free passes in [`orientations_impl`] and [`descriptor_impl`].
 const CHUNK: usize = 64;
 
@@ -818,6 +840,15 @@ fn orientations_impl(
         let wyy = wy[(yy - y0) as usize];
         let mrow = &grad.mag[yy as usize * w..(yy as usize + 1) * w];
         let arow = &grad.ang[yy as usize * w..(yy as usize + 1) * w];
+        let ahead = yy as usize + 2;
+        if ahead < h {
+            prefetch_span(
+                &grad.mag,
+                &grad.ang,
+                ahead * w + xa as usize,
+                ahead * w + xb as usize,
+            );
+        }
         let mut xs = xa;
         while xs <= xb {
             let n = ((xb - xs + 1) as usize).min(CHUNK);
@@ -976,7 +1007,8 @@ fn descriptor_impl(
     let nbo_per_rad = NBO as f32 / (2.0 * PI);
     let (lo, hi) = (-0.5f32, NBP as f32 + 0.5);
     let mut base_i = [0u32; CHUNK];
-    let mut wts = [[0.0f32; 8]; CHUNK];
+    // The eight trilinear weights of each pixel, one array per weight (plain SIMD stores).
+    let mut wts = [[0.0f32; CHUNK]; 8];
     for yy in y0..=y1 {
         let dy = yy as f32 - c.y;
         let (sdy, cdy) = (st * dy, ct * dy);
@@ -991,6 +1023,16 @@ fn descriptor_impl(
         let wyy = wy[(yy - y0) as usize];
         let mrow = &grad.mag[yy as usize * w..(yy as usize + 1) * w];
         let arow = &grad.ang[yy as usize * w..(yy as usize + 1) * w];
+        // The rows two below are read soon (about the same columns): ask for them now.
+        let ahead = yy as usize + 2;
+        if ahead < h {
+            prefetch_span(
+                &grad.mag,
+                &grad.ang,
+                ahead * w + xa as usize,
+                ahead * w + xb as usize,
+            );
+        }
         let mut xs = xa;
         while xs <= xb {
             let n = ((xb - xs + 1) as usize).min(CHUNK);
@@ -1029,29 +1071,27 @@ fn descriptor_impl(
                 let v01 = mag * (1.0 - ry) * rx;
                 let v10 = mag * ry * (1.0 - rx);
                 let v11 = mag * ry * rx;
-                wts[k] = [
-                    v00 * (1.0 - rt),
-                    v00 * rt,
-                    v01 * (1.0 - rt),
-                    v01 * rt,
-                    v10 * (1.0 - rt),
-                    v10 * rt,
-                    v11 * (1.0 - rt),
-                    v11 * rt,
-                ];
+                wts[0][k] = v00 * (1.0 - rt);
+                wts[1][k] = v00 * rt;
+                wts[2][k] = v01 * (1.0 - rt);
+                wts[3][k] = v01 * rt;
+                wts[4][k] = v10 * (1.0 - rt);
+                wts[5][k] = v10 * rt;
+                wts[6][k] = v11 * (1.0 - rt);
+                wts[7][k] = v11 * rt;
             }
-            for (k, v) in wts.iter().enumerate().take(n) {
+            for k in 0..n {
                 let hist = &mut hist2[k & 1];
                 // base_i < 260 always (ix, iy ≤ 4, it ≤ 7); the mask only tells the compiler.
                 let b = (base_i[k] & 511) as usize;
-                hist[b] += v[0];
-                hist[b + 1] += v[1];
-                hist[b + PT] += v[2];
-                hist[b + PT + 1] += v[3];
-                hist[b + PX * PT] += v[4];
-                hist[b + PX * PT + 1] += v[5];
-                hist[b + PX * PT + PT] += v[6];
-                hist[b + PX * PT + PT + 1] += v[7];
+                hist[b] += wts[0][k];
+                hist[b + 1] += wts[1][k];
+                hist[b + PT] += wts[2][k];
+                hist[b + PT + 1] += wts[3][k];
+                hist[b + PX * PT] += wts[4][k];
+                hist[b + PX * PT + 1] += wts[5][k];
+                hist[b + PX * PT + PT] += wts[6][k];
+                hist[b + PX * PT + PT + 1] += wts[7][k];
             }
             xs += n as isize;
         }
