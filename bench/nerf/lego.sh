@@ -6,7 +6,9 @@
 #
 #   bench/nerf/lego.sh [OUT] [BUDGET_MIN] [SNAPSHOT_MIN]
 # Environment: CAIRN_DATA (dataset root, default ../shared/data), EVAL_EVERY (render every N-th test view
-# for intermediate snapshots; the final one is always rendered on all 25), MODEL (vanilla or hash).
+# for intermediate snapshots; the final one is always rendered on all 25), MODEL (vanilla or hash),
+# CARGO_TARGET_DIR (where the binary is built; default ROOT/target), LR_DECAY_STEPS (vanilla: the steps over
+# which the learning rate falls tenfold), CAIRN_NERF_GEMM=f32 (the f32 products instead of bf16 AMX).
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 DATA=${CAIRN_DATA:-$ROOT/../shared/data}/nerf-synthetic-lego
@@ -14,20 +16,21 @@ OUT=${1:-/tmp/cairn-lego}
 BUDGET=${2:-30}
 SNAP=${3:-5}
 EVAL_EVERY=${EVAL_EVERY:-5}
-BIN=${CAIRN_BIN:-$ROOT/target/release/cairn}
+BIN=${CAIRN_BIN:-${CARGO_TARGET_DIR:-$ROOT/target}/release/cairn}
 MODEL=${MODEL:-vanilla}
 if [ "$MODEL" = hash ]; then
   # Instant-NGP's learning rate (the CLI's default for hash), decaying slowly over the short budget.
   FIELD_ARGS=(--model hash --batch-rays 1024 --lr-decay-steps 20000)
 else
-  FIELD_ARGS=(--model vanilla --batch-rays 512 --lr 5e-4 --lr-decay-steps 3000)
+  # With the AMX products a 30-minute run makes ~2-3x the steps of the f32 one: decay over that many.
+  FIELD_ARGS=(--model vanilla --batch-rays 512 --lr 5e-4 --lr-decay-steps "${LR_DECAY_STEPS:-4000}")
 fi
-[ -x "$BIN" ] || cargo build --release -p cairn --manifest-path "$ROOT/Cargo.toml"
+[ -x "$BIN" ] || CARGO_BUILD_JOBS=${CARGO_BUILD_JOBS:-1} cargo build --release -p cairn --manifest-path "$ROOT/Cargo.toml"
 
 if [ ! -f "$OUT/checkpoint.bin" ] || [ -n "${RESUME:-}" ]; then
   "$BIN" nerf train --data "$DATA" --downscale 8 --out "$OUT" --steps 1000000 \
     --n-coarse 32 --n-fine 32 "${FIELD_ARGS[@]}" \
-    --precrop-steps 200 --val-every 150 --ckpt-every 100 --snapshot-every-min "$SNAP" \
+    --precrop-steps 200 --val-every 1000 --ckpt-every 100 --snapshot-every-min "$SNAP" \
     --time-budget-min "$BUDGET" ${RESUME:+--resume}
 fi
 

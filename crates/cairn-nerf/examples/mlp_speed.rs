@@ -138,7 +138,7 @@ fn product_speed(n: usize, k: usize, m: usize, iters: usize) {
                 View::col_major(&dy, n, m, n).transpose(),
                 View::col_major(&x, n, k, n),
             )];
-            gemm::product_k(&segs, m, k, &mut dw, k, &mut s);
+            gemm::product_k(&segs, m, k, &mut dw, k, None, &mut s);
         }),
     ];
     line("bf16 AMX", amx);

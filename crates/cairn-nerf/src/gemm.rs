@@ -188,30 +188,36 @@ fn masked(v: f32, m: f32) -> f32 {
     if m > 0.0 { v } else { 0.0 }
 }
 
-/// One `A` tile: `dst[r * 32 + c] = A(m0 + r, k0 + c)`.
+/// One `A` tile: `dst[r * 32 + c] = A(m0 + r, k0 + c)`; with `sums`, also adds the tile's values of row
+/// `r` (in 16 lanes, a fixed order) to `sums[r]`.
 #[inline(always)]
-fn pack_a_tile(a: &View, m0: usize, k0: usize, dst: &mut [u16]) {
+fn pack_a_tile(a: &View, m0: usize, k0: usize, dst: &mut [u16], sums: Option<&mut [[f32; 16]]>) {
     let dst = &mut dst[..TILE];
     let full = m0 + 16 <= a.rows && k0 + 32 <= a.cols;
     if full && a.cs == 1 {
+        let mut sums = sums;
         for r in 0..16 {
             let o = (m0 + r) * a.rs + k0;
             let row = &a.data[o..o + 32];
-            let d = &mut dst[r * 32..r * 32 + 32];
+            let mut v = [0.0f32; 32];
             match a.mask {
-                None => {
-                    for (d, &v) in d.iter_mut().zip(row) {
-                        *d = bf16(v);
-                    }
-                }
+                None => v.copy_from_slice(row),
                 Some(m) => {
-                    for ((d, &v), &m) in d.iter_mut().zip(row).zip(&m[o..o + 32]) {
-                        *d = bf16(masked(v, m));
+                    for ((v, &x), &m) in v.iter_mut().zip(row).zip(&m[o..o + 32]) {
+                        *v = masked(x, m);
                     }
                 }
             }
+            for (d, &x) in dst[r * 32..r * 32 + 32].iter_mut().zip(&v) {
+                *d = bf16(x);
+            }
+            if let Some(s) = sums.as_deref_mut() {
+                for (c, acc) in s[r].iter_mut().enumerate() {
+                    *acc += v[c] + v[c + 16];
+                }
+            }
         }
-    } else if full && a.rs == 1 && a.mask.is_none() {
+    } else if full && a.rs == 1 && a.mask.is_none() && sums.is_none() {
         for c in 0..32 {
             let o = m0 + (k0 + c) * a.cs;
             for (r, &v) in a.data[o..o + 16].iter().enumerate() {
@@ -219,9 +225,14 @@ fn pack_a_tile(a: &View, m0: usize, k0: usize, dst: &mut [u16]) {
             }
         }
     } else {
+        let mut sums = sums;
         for r in 0..16 {
             for c in 0..32 {
-                dst[r * 32 + c] = bf16(a.at(m0 + r, k0 + c));
+                let v = a.at(m0 + r, k0 + c);
+                dst[r * 32 + c] = bf16(v);
+                if let Some(s) = sums.as_deref_mut() {
+                    s[r][c % 16] += v;
+                }
             }
         }
     }
@@ -284,8 +295,8 @@ fn pack_b_tile(b: &View, k0: usize, n0: usize, dst: &mut [u16]) {
 // The packers compiled for AVX-512 (the only machines that reach them have AMX, hence AVX-512BW).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
-fn pack_a_avx512(a: &View, m0: usize, k0: usize, dst: &mut [u16]) {
-    pack_a_tile(a, m0, k0, dst)
+fn pack_a_avx512(a: &View, m0: usize, k0: usize, dst: &mut [u16], sums: Option<&mut [[f32; 16]]>) {
+    pack_a_tile(a, m0, k0, dst, sums)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -348,6 +359,7 @@ pub struct Scratch {
     a: Vec<u16>,
     b: Vec<u16>,
     c: Vec<f32>,
+    lanes: Vec<[f32; 16]>,
 }
 
 /// Where and how the products' `C` lands: `dst[i * ldc + j]` for `i < m`, `j < n`.
@@ -418,7 +430,7 @@ pub fn product_n(segs: &[(View, View)], m: usize, n: usize, mut out: Out, scratc
             for t in 0..nk {
                 let dst = &mut scratch.a[(mb * kb_total + kb) * TILE..];
                 // SAFETY: AMX (checked above) implies AVX-512F/BW/VL (checked in `detect`).
-                unsafe { pack_a_avx512(a, mb * 16, t * 32, dst) };
+                unsafe { pack_a_avx512(a, mb * 16, t * 32, dst, None) };
                 kb += 1;
             }
         }
@@ -498,7 +510,8 @@ fn epilogue_avx512(block: &[f32; 1024], i0: usize, j0: usize, m: usize, n: usize
 }
 
 /// `dst[i * ldc + j] += Σ_s (A_s B_s)(i, j)` for long inner dimensions (`K` packed 256 at a time) and
-/// small `m × n` (the weight gradient: `A = dYᵀ`, `B = X`).
+/// small `m × n` (the weight gradient: `A = dYᵀ`, `B = X`). With `row_sums`, also adds the row sums of
+/// the first segment's `A` (the bias gradient `Σ dY`) to `row_sums[i]`, read in the same pass.
 ///
 /// # Panics
 /// When AMX is not available or the views and `dst` do not fit together.
@@ -508,9 +521,13 @@ pub fn product_k(
     n: usize,
     dst: &mut [f32],
     ldc: usize,
+    row_sums: Option<&mut [f32]>,
     scratch: &mut Scratch,
 ) {
     check_segments(segs, m, n);
+    if let Some(r) = row_sums.as_deref() {
+        assert!(r.len() >= m, "row_sums shorter than m");
+    }
     check_out(
         &Out {
             dst,
@@ -539,7 +556,10 @@ pub fn product_k(
         scratch.c.resize(mp * np, 0.0);
     }
     scratch.c[..mp * np].fill(0.0);
-    for (a, b) in segs {
+    scratch.lanes.clear();
+    scratch.lanes.resize(mp, [0.0; 16]);
+    for (si, (a, b)) in segs.iter().enumerate() {
+        let want_sums = si == 0 && row_sums.is_some();
         let k = a.cols;
         let mut k0 = 0;
         while k0 < k {
@@ -547,8 +567,9 @@ pub fn product_k(
             for mb in 0..mb_total {
                 for t in 0..kt {
                     let d = &mut scratch.a[(mb * kc_tiles + t) * TILE..];
+                    let sums = want_sums.then(|| &mut scratch.lanes[mb * 16..mb * 16 + 16]);
                     // SAFETY: AMX (checked above) implies AVX-512F/BW/VL (checked in `detect`).
-                    unsafe { pack_a_avx512(a, mb * 16, k0 + t * 32, d) };
+                    unsafe { pack_a_avx512(a, mb * 16, k0 + t * 32, d, sums) };
                 }
             }
             for nb in 0..nb_total {
@@ -572,6 +593,11 @@ pub fn product_k(
             }
             drop(guard);
             k0 += CHUNK;
+        }
+    }
+    if let Some(r) = row_sums {
+        for (r, lanes) in r[..m].iter_mut().zip(&scratch.lanes) {
+            *r += lanes.iter().sum::<f32>();
         }
     }
     for i in 0..m {
@@ -984,7 +1010,21 @@ mod tests {
                     let gw0 = gw.clone();
                     let dzv = View::col_major(&dz, n, m, n).masked(&y).transpose();
                     let segs = [(dzv, View::col_major(&x, n, k, n))];
-                    product_k(&segs, m, k, &mut gw, k, &mut scratch);
+                    let mut sums = vec![0.5f32; m];
+                    product_k(&segs, m, k, &mut gw, k, Some(&mut sums), &mut scratch);
+                    for j in 0..m {
+                        let (mut r, mut s) = (0.5f64, 0.5f64);
+                        for i in 0..n {
+                            let d = if y[i + j * n] > 0.0 {
+                                dz[i + j * n] as f64
+                            } else {
+                                0.0
+                            };
+                            r += d;
+                            s += d.abs();
+                        }
+                        assert!((sums[j] as f64 - r).abs() <= 1e-6 * s + 1e-6, "row sum {j}");
+                    }
                     let (mut r, mut s) = (vec![0.0f64; m * k], vec![0.0f64; m * k]);
                     for j in 0..m {
                         for kk in 0..k {

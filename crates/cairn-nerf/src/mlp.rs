@@ -192,26 +192,23 @@ impl Mlp {
             if self.use_amx(l) {
                 let y = &ws.y[k][..l.out * n];
                 let mask = (l.act == Act::Relu).then_some(y);
-                let gb = &mut grads[*b_off..*b_off + l.out];
-                for (j, g) in gb.iter_mut().enumerate() {
-                    *g += gemm::col_sum(
-                        &dzs[j * n..(j + 1) * n],
-                        mask.map(|m| &m[j * n..(j + 1) * n]),
-                    );
-                }
                 let mut dzv = View::col_major(dzs, n, l.out, n);
                 if let Some(m) = mask {
                     dzv = dzv.masked(m);
                 }
-                for (&s, &o) in l.sources.iter().zip(w_offs) {
+                for (si, (&s, &o)) in l.sources.iter().zip(w_offs).enumerate() {
                     let width = self.src_width(s);
                     let x: &[f32] = match s {
                         Src::Input(i) => &ws.inputs[i][..width * n],
                         Src::Layer(j) => &ws.y[j][..width * n],
                     };
                     let segs = [(dzv.transpose(), View::col_major(x, n, width, n))];
-                    let gw = &mut grads[o..o + width * l.out];
-                    gemm::product_k(&segs, l.out, width, gw, width, &mut ws.scratch);
+                    // The weight block comes before the bias: split to borrow both.
+                    let (head, tail) = grads.split_at_mut(*b_off);
+                    let gw = &mut head[o..o + width * l.out];
+                    // The bias gradient (Σ over samples of dz) is read in the first source's pass.
+                    let gb = (si == 0).then(|| &mut tail[..l.out]);
+                    gemm::product_k(&segs, l.out, width, gw, width, gb, &mut ws.scratch);
                     let dx: Option<&mut [f32]> = match s {
                         Src::Layer(j) => Some(&mut ws.dy[j][..width * n]),
                         Src::Input(i) if ws.want_input_grad[i] => {

@@ -38,7 +38,8 @@ pub struct NerfConfig {
     pub background: [f32; 3],
     pub adam: AdamConfig,
     pub batch_rays: usize,
-    /// Rays per worker chunk: bounds the activation buffers (chunk × samples × width floats).
+    /// Rays per worker chunk: bounds the activation buffers (chunk × samples × width floats). Small
+    /// enough that a layer's activations stay near the L2 cache (16 rays × 64 samples × 256 floats = 1 MiB).
     pub chunk_rays: usize,
     pub seed: u64,
     /// The downscale factor of the training images (so rendering defaults to the same size).
@@ -59,7 +60,7 @@ impl Default for NerfConfig {
             background: [1.0, 1.0, 1.0],
             adam: AdamConfig::default(),
             batch_rays: 1024,
-            chunk_rays: 64,
+            chunk_rays: 16,
             seed: 0,
             downscale: 1,
         }
