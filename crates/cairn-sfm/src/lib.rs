@@ -36,4 +36,6 @@ pub use error::SfmError;
 pub use input::{InputImage, MatchGraph, Node, PairInput, Tracks};
 pub use mapper::{InitialPairReport, Mapper, MapperOutput, VerifiedPair};
 pub use options::MapperOptions;
-pub use summary::{BaReport, ImageFailure, InitialPairAttempt, PairReport, SfmSummary};
+pub use summary::{
+    BaReport, ImageFailure, InitialPairAttempt, PairReport, PhaseSeconds, SfmSummary,
+};

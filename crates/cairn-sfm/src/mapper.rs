@@ -2,6 +2,7 @@
 //! after another by PnP, triangulation, local and global bundle adjustment, filtering, retriangulation.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::time::Instant;
 
 use cairn_core::{Camera, CameraId, ImageId, Point3DId, Rigid3};
 use cairn_geometry::{
@@ -16,7 +17,9 @@ use rayon::prelude::*;
 use tracing::{debug, info, warn};
 
 use crate::input::{MatchGraph, Node, Tracks};
-use crate::summary::{BaReport, ImageFailure, InitialPairAttempt, PairReport, SfmSummary};
+use crate::summary::{
+    BaReport, ImageFailure, InitialPairAttempt, PairReport, PhaseSeconds, SfmSummary,
+};
 use crate::{MapperOptions, SfmError};
 
 /// The geometric verification of one input pair.
@@ -120,6 +123,15 @@ impl Mapper {
     /// range) or an internal inconsistency; pairs and images that cannot be used are reported in the summary.
     pub fn run(&self, input: &MatchGraph) -> Result<MapperOutput, SfmError> {
         input.validate()?;
+        let mut seconds = PhaseSeconds::default();
+        let mut clock = Instant::now();
+        // Seconds since the last lap.
+        let mut lap = || {
+            let now = Instant::now();
+            let s = (now - clock).as_secs_f64();
+            clock = now;
+            s
+        };
         let opts = &self.options;
         let names: HashMap<ImageId, String> = input
             .images
@@ -287,6 +299,8 @@ impl Mapper {
             });
         }
 
+        seconds.verification = lap();
+
         // ---- initial pair: many inliers, not planar, enough triangulation angle; several tried ----
         let mut candidates: Vec<(usize, &TwoViewGeometry)> = verified
             .iter()
@@ -337,6 +351,7 @@ impl Mapper {
                 break;
             }
         }
+        seconds.initial_pair = lap();
         let mut failures: BTreeMap<ImageId, String> = BTreeMap::new();
         if initial_report.is_none() {
             state.rec = empty.clone();
@@ -382,7 +397,9 @@ impl Mapper {
                     Ok(num_inliers) => {
                         failures.remove(&image);
                         let new_points = state.triangulate_image(image)?;
+                        seconds.registration += lap();
                         state.local_ba(image)?;
+                        seconds.local_ba += lap();
                         summary.registered_images.push(name(image));
                         info!(
                             image = %name(image), correspondences = n, inliers = num_inliers,
@@ -393,9 +410,11 @@ impl Mapper {
                         if reg as f64 >= last_global as f64 * opts.global_ba_growth_ratio {
                             state.global_round()?;
                             last_global = reg;
+                            seconds.global_ba += lap();
                         }
                     }
                     Err(reason) => {
+                        seconds.registration += lap();
                         warn!(image = %name(image), %reason, "registration failed");
                         let e = attempts.entry(image).or_insert((0, 0));
                         e.0 += 1;
@@ -406,13 +425,15 @@ impl Mapper {
             }
         }
 
+        seconds.registration += lap();
         // ---- final global bundle adjustment, filtering and retriangulation ----
         let errors_before = state.observation_errors();
         summary.mean_reprojection_error_before_final_ba_px = mean(&errors_before);
         if state.rec.num_reg_images() >= 2 {
+            let mut last_changed = usize::MAX;
             for round in 0..opts.final_ba_rounds {
                 let (created, continued) = state.retriangulate()?;
-                let ba = state.global_ba()?;
+                let ba = state.global_ba(opts.final_ba_function_tolerance)?;
                 let removed = state.filter(None)?;
                 info!(
                     round,
@@ -423,8 +444,17 @@ impl Mapper {
                     "global bundle adjustment"
                 );
                 summary.final_ba = ba;
+                let changed = created + continued + removed;
+                let observations = cairn_scene::ModelStats::of(&state.rec).observations;
+                if (changed as f64) < opts.final_ba_min_change * observations as f64
+                    || changed >= last_changed
+                {
+                    break;
+                }
+                last_changed = changed;
             }
         }
+        seconds.final_ba = lap();
         let errors_after = state.observation_errors();
         summary.mean_reprojection_error_after_final_ba_px = mean(&errors_after);
         state.rec.update_reprojection_errors();
@@ -436,6 +466,7 @@ impl Mapper {
         summary.mean_track_length = stats.mean_track_length;
         summary.num_local_ba = state.num_local_ba;
         summary.num_global_ba = state.num_global_ba;
+        summary.seconds = seconds;
         summary.unregistered_images = input
             .images
             .iter()
@@ -725,7 +756,8 @@ impl State<'_> {
             points = self.rec.num_points3d(),
             "initial pair triangulated"
         );
-        self.global_ba()?;
+        // Tight: everything that follows grows from these two views.
+        self.global_ba(self.opts.final_ba_function_tolerance)?;
         self.filter(None)?;
         Ok((report, self.rec.num_points3d()))
     }
@@ -958,7 +990,18 @@ impl State<'_> {
             loss,
             ..SolverOptions::default()
         };
+        let started = Instant::now();
         let summary = solve(&mut problem, &options, |_| {})?;
+        debug!(
+            free = free.len(),
+            poses = poses.len(),
+            points = point_ids.len(),
+            observations = problem.num_observations(),
+            iterations = summary.num_iterations(),
+            seconds = started.elapsed().as_secs_f64(),
+            termination = %summary.termination,
+            "bundle adjustment"
+        );
         if summary.usable {
             for (&image, &p) in &poses {
                 if free.contains(&image)
@@ -999,7 +1042,8 @@ impl State<'_> {
         self.rec.points3d().map(|(id, _)| id).collect()
     }
 
-    fn global_ba(&mut self) -> Result<Option<BaReport>, SfmError> {
+    /// Global bundle adjustment to `function_tolerance`.
+    fn global_ba(&mut self, function_tolerance: f64) -> Result<Option<BaReport>, SfmError> {
         let free: BTreeSet<ImageId> = self.rec.registered_images().map(|i| i.id()).collect();
         let points = self.all_points();
         self.num_global_ba += 1;
@@ -1012,10 +1056,7 @@ impl State<'_> {
         self.bundle_adjust(
             &free,
             &points,
-            (
-                self.opts.global_ba_max_iterations,
-                self.opts.global_ba_function_tolerance,
-            ),
+            (self.opts.global_ba_max_iterations, function_tolerance),
             true,
             refine,
         )
@@ -1023,7 +1064,7 @@ impl State<'_> {
 
     /// Global adjustment during the incremental phase: adjust, filter, retriangulate.
     fn global_round(&mut self) -> Result<(), SfmError> {
-        self.global_ba()?;
+        self.global_ba(self.opts.global_ba_function_tolerance)?;
         self.filter(None)?;
         self.retriangulate()?;
         Ok(())

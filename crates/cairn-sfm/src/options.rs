@@ -49,12 +49,21 @@ pub struct MapperOptions {
     /// images and the global adjustments refine further, so a loose tolerance only saves time. Default 1e-4.
     pub local_ba_function_tolerance: f64,
     pub global_ba_max_iterations: usize,
-    /// The same for global bundle adjustment (the final one included). Default 1e-6.
+    /// The same for the global bundle adjustments while images are being added. Default 1e-4: the
+    /// final rounds converge the model anyway, and on templeRing the looser stop cut the time of these
+    /// adjustments by two thirds with the same poses.
     pub global_ba_function_tolerance: f64,
+    /// The same for the final global bundle adjustments and that of the initial pair. Default 1e-6.
+    pub final_ba_function_tolerance: f64,
     /// A global bundle adjustment runs whenever the model has grown by this factor since the last one. Default 1.5.
     pub global_ba_growth_ratio: f64,
-    /// Rounds of global bundle adjustment, filtering and retriangulation at the end. Default 3.
+    /// At most this many rounds of retriangulation, global bundle adjustment and filtering at the end.
+    /// Default 3.
     pub final_ba_rounds: usize,
+    /// The final rounds stop once a round changes (creates, continues or removes) fewer than this
+    /// fraction of the observations (COLMAP's `ba_global_max_refinement_change`), or no fewer than the
+    /// round before it (the same observations re-added and removed again). Default 0.0005.
+    pub final_ba_min_change: f64,
     /// Scale of the robust (Cauchy) loss of bundle adjustment, in pixels; 0 for plain least squares.
     /// Default 1.
     pub ba_loss_scale_px: f64,
@@ -89,9 +98,11 @@ impl Default for MapperOptions {
             local_ba_max_iterations: 25,
             local_ba_function_tolerance: 1e-4,
             global_ba_max_iterations: 100,
-            global_ba_function_tolerance: 1e-6,
+            global_ba_function_tolerance: 1e-4,
+            final_ba_function_tolerance: 1e-6,
             global_ba_growth_ratio: 1.5,
             final_ba_rounds: 3,
+            final_ba_min_change: 0.0005,
             ba_loss_scale_px: 1.0,
             refine_intrinsics: IntrinsicsGroups::NONE,
             seed: 0,
@@ -120,6 +131,10 @@ impl MapperOptions {
                 "global_ba_function_tolerance",
                 self.global_ba_function_tolerance,
             ),
+            (
+                "final_ba_function_tolerance",
+                self.final_ba_function_tolerance,
+            ),
             ("abs_pose_max_error_px", self.abs_pose_max_error_px),
             ("tri_max_reproj_error_px", self.tri_max_reproj_error_px),
             (
@@ -145,6 +160,7 @@ impl MapperOptions {
         for (field, v) in [
             ("init_max_h_inlier_ratio", self.init_max_h_inlier_ratio),
             ("abs_pose_min_inlier_ratio", self.abs_pose_min_inlier_ratio),
+            ("final_ba_min_change", self.final_ba_min_change),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return bad(field, v.to_string(), "must be in [0, 1]");

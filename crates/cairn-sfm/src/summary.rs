@@ -74,4 +74,23 @@ pub struct SfmSummary {
     pub final_ba: Option<BaReport>,
     pub num_local_ba: usize,
     pub num_global_ba: usize,
+    /// Wall-clock seconds of each phase of the run.
+    pub seconds: PhaseSeconds,
+}
+
+/// Where a mapper run spent its time, in wall-clock seconds.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct PhaseSeconds {
+    /// Geometric verification of the pairs and the tracks.
+    pub verification: f64,
+    /// Two-view reconstructions of the initial-pair candidates.
+    pub initial_pair: f64,
+    /// Next-image choice, absolute pose and triangulation of the new image's tracks.
+    pub registration: f64,
+    /// Local bundle adjustments with their filtering.
+    pub local_ba: f64,
+    /// Global bundle adjustments of the incremental phase with their filtering and retriangulation.
+    pub global_ba: f64,
+    /// The final rounds of global bundle adjustment, filtering and retriangulation.
+    pub final_ba: f64,
 }

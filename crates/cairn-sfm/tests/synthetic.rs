@@ -140,9 +140,12 @@ fn deterministic() {
     let scene = SyntheticScene::generate(&config(6, CameraLayout::Ring, 200, 4)).unwrap();
     let g = graph(&scene, None);
     let mapper = Mapper::new(options()).unwrap();
-    let a = mapper.run(&g).unwrap();
-    let b = mapper.run(&g).unwrap();
+    let mut a = mapper.run(&g).unwrap();
+    let mut b = mapper.run(&g).unwrap();
     assert_eq!(a.reconstruction, b.reconstruction);
+    // Everything but the clock.
+    a.summary.seconds = Default::default();
+    b.summary.seconds = Default::default();
     assert_eq!(a.summary, b.summary);
 }
 
