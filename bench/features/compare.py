@@ -6,6 +6,11 @@ For img1 -> img2..img6 of graf, boat and bikes: the putative matches (mutual nea
 ground-truth homography, and the SIFT time per image (decoding excluded). Also the repeatability: the share
 of img1 keypoints mapped inside imgN that have an imgN keypoint within 2 px.
 
+Timing on a shared machine: the three run one after the other on each image (OpenCV, COLMAP, Cairn), so a
+change of load hits all three alike. OpenCV: the fastest of 3 calls; Cairn: the fastest of 3 timed runs after
+one untimed run in its process (`oxford --one`); COLMAP: one call (it is 5-20x slower, and is timed only for
+reference).
+
 Usage (from the repository root):  python3 bench/features/compare.py [--seqs graf boat bikes]
 It creates bench/features/.venv (with the system site packages, for pycolmap) and installs the pinned
 OpenCV from PyPI into it on first use, builds Cairn's example, then prints the tables and time ratios.
@@ -41,9 +46,6 @@ def main():
         dump = tempfile.mkdtemp(prefix="cairn-features-bench-")
         subprocess.run(["cargo", "build", "-q", "-p", "cairn-features", "--release", "--example", "oxford"],
                        cwd=ROOT, check=True)
-        env = dict(os.environ, CAIRN_DUMP=dump)
-        subprocess.run([str(TARGET / "release/examples/oxford"), a.data, *a.seqs], cwd=ROOT, env=env,
-                       check=True, stdout=subprocess.DEVNULL)
         os.execv(str(py), [str(py), __file__, "--inner", "--dump", dump, "--data", a.data, "--seqs", *a.seqs])
     run(a)
 
@@ -89,11 +91,17 @@ def run(a):
         times = {"cairn": [], "colmap": [], "opencv": []}
         for n in range(1, 7):
             grey = cv2.imread(str(d / f"img{n}.{ext}"), cv2.IMREAD_GRAYSCALE)
-            t = time.perf_counter(); kp, desc = cv.detectAndCompute(grey, None); times["opencv"].append(1e3 * (time.perf_counter() - t))
+            best = float("inf")
+            for _ in range(3):
+                t = time.perf_counter(); kp, desc = cv.detectAndCompute(grey, None); best = min(best, 1e3 * (time.perf_counter() - t))
+            times["opencv"].append(best)
             feats["opencv"].append((np.array([k.pt for k in kp], np.float64).reshape(-1, 2), desc))
             g = np.ascontiguousarray(grey.astype(np.float32) / 255.0)
             t = time.perf_counter(); kc, dc = colmap.extract(g); times["colmap"].append(1e3 * (time.perf_counter() - t))
             feats["colmap"].append((kc[:, :2].astype(np.float64) - 0.5, dc))
+            prefix = dump / f"{seq}_img{n}"
+            subprocess.run([str(TARGET / "release/examples/oxford"), "--one", str(d / f"img{n}.{ext}"), str(prefix)],
+                           cwd=ROOT, check=True)
             kx = np.fromfile(dump / f"{seq}_img{n}.kp", np.float32).reshape(-1, 2).astype(np.float64) - 0.5
             dx = np.fromfile(dump / f"{seq}_img{n}.desc", np.uint8).reshape(-1, 128)
             feats["cairn"].append((kx, dx))

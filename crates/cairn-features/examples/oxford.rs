@@ -3,6 +3,11 @@
 //!
 //! `cargo run -p cairn-features --release --example oxford [-- DATA_DIR [SEQ ...]]`
 //!
+//! `oxford --one IMAGE PREFIX [REPS]` extracts one image only: one untimed run (as in a process that has
+//! already worked on an image), then `REPS` (default 3) timed ones, and writes `PREFIX.kp`, `PREFIX.desc`
+//! and the fastest time to `PREFIX.ms`; `bench/features/compare.py` calls it next to the anchors for
+//! each image, so that all three are timed under the same load.
+//!
 //! With `CAIRN_DUMP=DIR`, also writes each image's keypoints (`SEQ_imgN.kp`, float32 x, y in COLMAP's
 //! pixel convention), descriptors (`SEQ_imgN.desc`, uint8 x 128) and extraction time (`SEQ_imgN.ms`) for
 //! `bench/features/compare.py`.
@@ -25,8 +30,39 @@ fn read_h(path: &Path) -> [f64; 9] {
     h
 }
 
+/// Writes the keypoints (x, y as float32) and descriptors of `f` to `PREFIX.kp` and `PREFIX.desc`.
+fn dump(f: &cairn_features::Features, prefix: &str) {
+    let kp: Vec<u8> = f
+        .keypoints
+        .iter()
+        .flat_map(|k| [k.x.to_le_bytes(), k.y.to_le_bytes()].concat())
+        .collect();
+    std::fs::write(format!("{prefix}.kp"), kp).expect("dump");
+    std::fs::write(format!("{prefix}.desc"), &f.descriptors).expect("dump");
+}
+
+fn one(args: &[String]) {
+    let (path, prefix) = (&args[0], &args[1]);
+    let reps: usize = args.get(2).map(|r| r.parse().expect("REPS")).unwrap_or(3);
+    let img = load_gray(Path::new(path)).expect("image");
+    let sift = SiftOptions::default();
+    let mut f = extract_sift(&img, &sift).expect("sift");
+    let mut best = f64::MAX;
+    for _ in 0..reps.max(1) {
+        let t = Instant::now();
+        f = extract_sift(&img, &sift).expect("sift");
+        best = best.min(t.elapsed().as_secs_f64() * 1e3);
+    }
+    dump(&f, prefix);
+    std::fs::write(format!("{prefix}.ms"), format!("{best}")).expect("dump");
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.first().map(String::as_str) == Some("--one") {
+        one(&args[1..]);
+        return;
+    }
     let root = args
         .first()
         .map(PathBuf::from)
@@ -58,14 +94,8 @@ fn main() {
             let ms = t.elapsed().as_secs_f64() * 1e3;
             times.push(ms);
             if let Some(out) = std::env::var_os("CAIRN_DUMP").map(PathBuf::from) {
-                let kp: Vec<u8> = f
-                    .keypoints
-                    .iter()
-                    .flat_map(|k| [k.x.to_le_bytes(), k.y.to_le_bytes()].concat())
-                    .collect();
-                std::fs::write(out.join(format!("{seq}_img{i}.kp")), kp).expect("dump");
-                std::fs::write(out.join(format!("{seq}_img{i}.desc")), &f.descriptors)
-                    .expect("dump");
+                let prefix = out.join(format!("{seq}_img{i}"));
+                dump(&f, &prefix.to_string_lossy());
                 std::fs::write(out.join(format!("{seq}_img{i}.ms")), format!("{ms}"))
                     .expect("dump");
             }

@@ -819,7 +819,7 @@ fn orientations_impl(
     axis_weights(x0, x1, c.x, sigmaw, &mut wx);
     axis_weights(y0, y1, c.y, sigmaw, &mut wy);
     let r2max = (rad * rad) as f32 + 0.6;
-    let mut hist = [0.0f32; ORI_BINS];
+    let mut hist2 = [[0.0f32; ORI_BINS]; 2];
     let bins_per_rad = ORI_BINS as f32 / (2.0 * PI);
     let mut lo_w = [0.0f32; CHUNK];
     let mut hi_w = [0.0f32; CHUNK];
@@ -873,12 +873,18 @@ fn orientations_impl(
                 lo_i[k] = bi.min(ORI_BINS as u32 - 1);
                 hi_i[k] = bj.min(ORI_BINS as u32 - 1);
             }
+            // Alternate pixels into two copies: neighbours mostly hit the same bins.
             for k in 0..n {
+                let hist = &mut hist2[k & 1];
                 hist[lo_i[k] as usize] += lo_w[k];
                 hist[hi_i[k] as usize] += hi_w[k];
             }
             xs += n as isize;
         }
+    }
+    let mut hist = [0.0f32; ORI_BINS];
+    for (i, h) in hist.iter_mut().enumerate() {
+        *h = hist2[0][i] + hist2[1][i];
     }
     for _ in 0..6 {
         let prev = hist;
@@ -987,10 +993,8 @@ fn descriptor_impl(
     const PX: usize = NBP + 2;
     const PT: usize = NBO + 1;
     // Two interleaved copies (even and odd pixels of a chunk) so that neighbouring pixels, which mostly
-    // hit the same bins, do not wait on each other's stores; 576 = 512 + 64 entries each so that the
-    // masked index below provably stays in bounds (no checks in the scatter loop).
-    const HLEN: usize = 576;
-    let mut hist2 = [[0.0f32; HLEN]; 2];
+    // hit the same bins, do not wait on each other's stores.
+    let mut hist2 = [[0.0f32; PX * PX * PT]; 2];
     let (st, ct) = angle.sin_cos();
     let inv_sbp = 1.0 / sbp;
     // Window σ = NBP / 2 bins, i.e. 2 · sbp pixels; separable in (x, y) because rotation keeps distances.
@@ -1082,8 +1086,10 @@ fn descriptor_impl(
             }
             for k in 0..n {
                 let hist = &mut hist2[k & 1];
-                // base_i < 260 always (ix, iy ≤ 4, it ≤ 7); the mask only tells the compiler.
-                let b = (base_i[k] & 511) as usize;
+                // base_i ≤ 259 always (ix, iy ≤ 4, it ≤ 7); the min only tells the compiler, so the
+                // eight updates need no bounds checks.
+                const MAX_BASE: usize = (NBP * PX + NBP) * PT + NBO - 1;
+                let b = (base_i[k] as usize).min(MAX_BASE);
                 hist[b] += wts[0][k];
                 hist[b + 1] += wts[1][k];
                 hist[b + PT] += wts[2][k];
@@ -1118,7 +1124,9 @@ fn descriptor_impl(
 }
 
 /// Lowe's normalise / clip 0.2 / renormalise, then RootSIFT if asked, then COLMAP's uint8 quantisation
-/// `min(255, round(512 v))` (components of a unit vector rarely exceed 0.5).
+/// `min(255, round(512 v))` (components of a unit vector rarely exceed 0.5). Inlined into the descriptor's
+/// SIMD builds.
+#[inline(always)]
 fn normalize_and_quantize(
     d: &mut [f32; DESCRIPTOR_LEN],
     norm: Normalization,
