@@ -209,6 +209,21 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, FeaturesError> {
 
 /// Decodes image bytes (format guessed from the content); `path` only labels errors.
 pub fn decode_gray(bytes: &[u8], path: &Path) -> Result<GrayImage, FeaturesError> {
+    Ok(gray_of(&decode_image(bytes, path)?))
+}
+
+/// Reads `path` as decoded (colour kept), with the checks of [`load_gray`].
+pub fn load_image(path: &Path) -> Result<image::DynamicImage, FeaturesError> {
+    let bytes = std::fs::read(path).map_err(|source| FeaturesError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    decode_image(&bytes, path)
+}
+
+/// Decodes image bytes (format guessed from the content), refusing images below the minimum size;
+/// `path` only labels errors.
+pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, FeaturesError> {
     if bytes.is_empty() {
         return Err(FeaturesError::Decode {
             path: path.to_path_buf(),
@@ -235,23 +250,45 @@ pub fn decode_gray(bytes: &[u8], path: &Path) -> Result<GrayImage, FeaturesError
             min: MIN_IMAGE_SIDE,
         });
     }
+    Ok(decoded)
+}
+
+/// The grey f32 image in [0, 1] of a decoded one: colour by Rec. 709 luma weights, 16-bit samples keep
+/// their precision.
+pub fn gray_of(decoded: &image::DynamicImage) -> GrayImage {
     let data = match decoded {
         // The common 8-bit cases directly, without an intermediate f32 colour image.
         image::DynamicImage::ImageLuma8(img) => {
-            img.into_raw().iter().map(|&v| v as f32 / 255.0).collect()
+            img.as_raw().iter().map(|&v| v as f32 / 255.0).collect()
         }
         image::DynamicImage::ImageRgb8(img) => img
-            .into_raw()
+            .as_raw()
             .chunks_exact(3)
             .map(|p| (0.2126 * p[0] as f32 + 0.7152 * p[1] as f32 + 0.0722 * p[2] as f32) / 255.0)
             .collect(),
         other => other.to_luma32f().into_raw(),
     };
-    Ok(GrayImage {
-        width: w as usize,
-        height: h as usize,
+    GrayImage {
+        width: decoded.width() as usize,
+        height: decoded.height() as usize,
         data,
+    }
+}
+
+/// The 8-bit colour of the pixel under each point `(x, y)` (COLMAP's convention: pixel `(i, j)` covers
+/// `[i, i + 1) × [j, j + 1)`), clamped to the image.
+pub fn colors_at(
+    decoded: &image::DynamicImage,
+    xy: impl Iterator<Item = (f32, f32)>,
+) -> Vec<[u8; 3]> {
+    use image::{GenericImageView, Pixel};
+    let (w, h) = (decoded.width(), decoded.height());
+    xy.map(|(x, y)| {
+        let i = (x.floor().max(0.0) as u32).min(w.saturating_sub(1));
+        let j = (y.floor().max(0.0) as u32).min(h.saturating_sub(1));
+        decoded.get_pixel(i, j).to_rgb().0
     })
+    .collect()
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! The two database stages the `cairn features` / `cairn match` commands run: extract every image of a
 //! folder into a database, and match the database's images over a pair selection.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -10,9 +11,10 @@ use rayon::prelude::*;
 use crate::FeaturesError;
 use crate::database::Database;
 use crate::exif::{ExifFocal, read_exif_focal};
+use crate::image::{colors_at, gray_of, load_image};
 use crate::matching::{DescriptorMatrix, MatchOptions, match_descriptors};
 use crate::pairs::PairSelection;
-use crate::sift::{Features, SiftOptions, extract_sift_file};
+use crate::sift::{Features, SiftOptions, extract_sift};
 
 /// File extensions read as images (compared case-insensitively).
 pub const IMAGE_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "pgm", "ppm", "pnm"];
@@ -52,6 +54,9 @@ pub struct ExtractReport {
     pub skipped_non_images: Vec<PathBuf>,
     /// Images that could not be read, with why; the others were processed.
     pub failed: Vec<FeaturesError>,
+    /// The colour under each keypoint of the images extracted by this run, by image name (read while
+    /// the image was decoded for SIFT, so the mapper's coloured points need no second decoding).
+    pub colors: HashMap<String, Vec<[u8; 3]>>,
     pub seconds: f64,
 }
 
@@ -115,19 +120,25 @@ pub fn extract_folder(
     let chunk = 2 * rayon::current_num_threads().max(1);
     let mut done = 0;
     for batch in todo.chunks(chunk) {
-        let results: Vec<(Result<Features, FeaturesError>, Option<ExifFocal>)> = batch
+        type Extracted = (Features, Vec<[u8; 3]>);
+        let results: Vec<(Result<Extracted, FeaturesError>, Option<ExifFocal>)> = batch
             .par_iter()
             .map(|(_, p)| {
                 let exif = cams.params.is_none().then(|| read_exif_focal(p)).flatten();
-                (extract_sift_file(p, sift), exif)
+                let extracted = load_image(p).and_then(|img| {
+                    let f = extract_sift(&gray_of(&img), sift)?;
+                    let colors = colors_at(&img, f.keypoints.iter().map(|k| (k.x, k.y)));
+                    Ok((f, colors))
+                });
+                (extracted, exif)
             })
             .collect();
         db.transaction(|db| {
             for ((name, _), (res, exif)) in batch.iter().zip(results) {
                 done += 1;
                 progress(done, total);
-                let f = match res {
-                    Ok(f) => f,
+                let (f, colors) = match res {
+                    Ok(r) => r,
                     Err(e) => {
                         report.failed.push(e);
                         continue;
@@ -184,6 +195,7 @@ pub fn extract_folder(
                 db.write_descriptors(image_id, &f.descriptors)?;
                 report.images += 1;
                 report.keypoints += f.len();
+                report.colors.insert(name.clone(), colors);
             }
             Ok(())
         })?;

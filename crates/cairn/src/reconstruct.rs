@@ -11,6 +11,7 @@ use cairn_core::{Camera, CameraId, CameraModel, ImageId};
 use cairn_features::pairs::PairSelection;
 use cairn_features::{
     CameraOptions, Database, MatchOptions, SiftOptions, TwoViewConfig, extract_folder,
+    image::{colors_at, load_image},
     match_database, verify_database,
 };
 use cairn_io::colmap::{ModelFormat, write_model};
@@ -283,7 +284,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
 
     // ---- mapping ----
     let t = Instant::now();
-    let graph = match_graph(&db, &args.images, &wanted)?;
+    let graph = match_graph(&db, &args.images, &ex.colors, &wanted)?;
     let mapper = Mapper::new(mapper_options)?;
     let spinner = ProgressBar::new_spinner();
     spinner.set_message("mapping");
@@ -433,11 +434,13 @@ fn link_images(images: &Path, out: &Path) {
     let _ = (target, link);
 }
 
-/// The mapper's input from the database: cameras, keypoints (with colours from the photos), and the
-/// inlier matches of the verified pairs among `wanted`.
+/// The mapper's input from the database: cameras, keypoints (with colours: `known_colors` by image name
+/// when the features stage of this run read them, else from the photos), and the inlier matches of the
+/// verified pairs among `wanted`.
 fn match_graph(
     db: &Database,
     images_dir: &Path,
+    known_colors: &HashMap<String, Vec<[u8; 3]>>,
     wanted: &BTreeSet<(i64, i64)>,
 ) -> Result<MatchGraph> {
     let cameras = db
@@ -472,7 +475,10 @@ fn match_graph(
                 id: ImageId(im.image_id as u32),
                 name: im.name.clone(),
                 camera_id: CameraId(im.camera_id as u32),
-                colors: keypoint_colors(&images_dir.join(&im.name), &xy),
+                colors: match known_colors.get(&im.name) {
+                    Some(c) if c.len() == kps.len() => c.clone(),
+                    _ => keypoint_colors(&images_dir.join(&im.name), kps),
+                },
                 keypoints: xy,
             }
         })
@@ -503,21 +509,14 @@ fn match_graph(
 }
 
 /// The colour under each keypoint; empty (grey points) when the photo cannot be read again.
-fn keypoint_colors(path: &Path, xy: &[Vector2<f64>]) -> Vec<[u8; 3]> {
-    let Ok(img) = image::open(path) else {
-        warn!(path = %path.display(), "image not readable for colours; grey points");
-        return Vec::new();
-    };
-    let rgb = img.to_rgb8();
-    let (w, h) = (rgb.width(), rgb.height());
-    xy.iter()
-        .map(|p| {
-            // Pixel (i, j) covers [i, i + 1) × [j, j + 1) in COLMAP's convention.
-            let x = (p.x.floor().max(0.0) as u32).min(w.saturating_sub(1));
-            let y = (p.y.floor().max(0.0) as u32).min(h.saturating_sub(1));
-            rgb.get_pixel(x, y).0
-        })
-        .collect()
+fn keypoint_colors(path: &Path, keypoints: &[[f32; 6]]) -> Vec<[u8; 3]> {
+    match load_image(path) {
+        Ok(img) => colors_at(&img, keypoints.iter().map(|k| (k[0], k[1]))),
+        Err(e) => {
+            warn!(error = %e, "image not readable for colours; grey points");
+            Vec::new()
+        }
+    }
 }
 
 fn summary_text(r: &Report) -> String {
