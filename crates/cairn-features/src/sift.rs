@@ -1268,6 +1268,12 @@ mod tests {
         let one = run(1);
         assert!(one.len() > 3000, "{}", one.len());
         assert_eq!(one, run(2));
+        // Planes recycled on this thread from a larger image hold stale values: they must not leak in.
+        let first = extract_sift(&img, &opts).unwrap();
+        let big = img.resize_area(w + 64, h + 32);
+        assert!(!extract_sift(&big, &opts).unwrap().is_empty());
+        assert_eq!(first, extract_sift(&img, &opts).unwrap());
+        assert_eq!(first, one);
     }
 
     #[test]
