@@ -107,6 +107,57 @@ impl Sim3 {
         (scale.is_finite() && scale > 0.0 && translation.iter().all(|v| v.is_finite()))
             .then_some(sim)
     }
+
+    /// The similarity `truth_from_estimate` fitted to whole camera poses: Umeyama on each camera's centre
+    /// and the tips of its axes, `c + σ · axis`, with σ the RMS distance of that set's centres from their
+    /// mean. Under an exact similarity of scale s the true σ is s times the estimated one and the true
+    /// axes are the rotated estimated ones, so the tips correspond exactly. Unlike the centres alone, this
+    /// fixes the rotation when the centres lie near a line (a walk past a façade), from the orientations.
+    /// `None` for fewer than two poses, mismatched lengths, or coincident centres.
+    pub fn align_poses(estimate: &[Rigid3], truth: &[Rigid3]) -> Option<Sim3> {
+        if estimate.len() != truth.len() || estimate.len() < 2 {
+            return None;
+        }
+        Sim3::umeyama(&frame_points(estimate)?, &frame_points(truth)?)
+    }
+}
+
+/// Each pose's centre and its axis tips `c + σ · axis`; `None` when the centres all coincide (σ = 0).
+fn frame_points(poses: &[Rigid3]) -> Option<Vec<Vector3<f64>>> {
+    let centers: Vec<Vector3<f64>> = poses.iter().map(Rigid3::center).collect();
+    let spread = rms_spread(&centers);
+    if !(spread > 0.0 && spread.is_finite()) {
+        return None;
+    }
+    let points = poses
+        .iter()
+        .zip(&centers)
+        .flat_map(|(pose, c)| {
+            let world_from_cam = pose.rotation.inverse();
+            [
+                *c,
+                c + spread * (world_from_cam * Vector3::x()),
+                c + spread * (world_from_cam * Vector3::y()),
+                c + spread * (world_from_cam * Vector3::z()),
+            ]
+        })
+        .collect();
+    Some(points)
+}
+
+/// The RMS distance of `points` from their mean (0 for none).
+pub fn rms_spread(points: &[Vector3<f64>]) -> f64 {
+    if points.is_empty() {
+        return 0.0;
+    }
+    let n = points.len() as f64;
+    let mean = points.iter().sum::<Vector3<f64>>() / n;
+    (points
+        .iter()
+        .map(|p| (p - mean).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt()
 }
 
 /// `c_from_b * b_from_a = c_from_a`.

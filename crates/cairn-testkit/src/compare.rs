@@ -162,50 +162,10 @@ impl fmt::Display for Comparison {
     }
 }
 
-/// Umeyama on each camera's centre and the tips of its axes, `c + σ · axis`, with σ the RMS distance of
-/// that model's centres from their mean. Under an exact similarity of scale s the true σ is s times the
-/// estimated one and the true axes are the rotated estimated ones, so the tips correspond exactly.
 fn align_with_axes(pairs: &[(&Image, &Image)]) -> Option<Sim3> {
     let est: Vec<Rigid3> = pairs.iter().map(|(_, e)| e.cam_from_world).collect();
     let tru: Vec<Rigid3> = pairs.iter().map(|(t, _)| t.cam_from_world).collect();
-    Sim3::umeyama(&frame_points(&est)?, &frame_points(&tru)?)
-}
-
-/// Each pose's centre and its axis tips `c + σ · axis`; `None` when the centres all coincide (σ = 0).
-fn frame_points(poses: &[Rigid3]) -> Option<Vec<Vector3<f64>>> {
-    let centers: Vec<Vector3<f64>> = poses.iter().map(Rigid3::center).collect();
-    let spread = rms_spread(&centers);
-    if !(spread > 0.0 && spread.is_finite()) {
-        return None;
-    }
-    let points = poses
-        .iter()
-        .zip(&centers)
-        .flat_map(|(pose, c)| {
-            let world_from_cam = pose.rotation.inverse();
-            [
-                *c,
-                c + spread * (world_from_cam * Vector3::x()),
-                c + spread * (world_from_cam * Vector3::y()),
-                c + spread * (world_from_cam * Vector3::z()),
-            ]
-        })
-        .collect();
-    Some(points)
-}
-
-fn rms_spread(points: &[Vector3<f64>]) -> f64 {
-    if points.is_empty() {
-        return 0.0;
-    }
-    let n = points.len() as f64;
-    let mean = points.iter().sum::<Vector3<f64>>() / n;
-    (points
-        .iter()
-        .map(|p| (p - mean).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt()
+    Sim3::align_poses(&est, &tru)
 }
 
 fn is_collinear(points: &[Vector3<f64>]) -> bool {

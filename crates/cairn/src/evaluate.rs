@@ -24,10 +24,27 @@ pub struct EvaluateArgs {
     /// middlebury, strecha or colmap.
     #[arg(long)]
     pub format: GroundTruthFormat,
+    /// How the model is aligned to the ground truth before the rotation and centre errors: `centers`
+    /// (Umeyama on the camera centres, as the COLMAP and GLOMAP benchmarks do) or `poses` (centres and
+    /// orientations: well posed even when the centres lie near a line).
+    #[arg(long, value_enum, default_value_t = Align::Centers)]
+    pub align: Align,
     /// Print the report as JSON instead of text.
     #[arg(long)]
     pub json: bool,
 }
+
+/// The similarity that maps the model onto the ground truth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Align {
+    Centers,
+    Poses,
+}
+
+/// Below this ratio of the second to the largest standard deviation of the true centres, the centres
+/// hardly fix the rotation about their main axis, and the report says so.
+const NEAR_COLLINEAR_RATIO: f64 = 0.2;
 
 /// AUC thresholds of the relative-pose error, in degrees.
 pub const AUC_THRESHOLDS_DEG: [f64; 4] = [1.0, 3.0, 5.0, 10.0];
@@ -50,6 +67,9 @@ pub struct Evaluation {
     /// AUC (percent) of max(rotation error, translation-direction error) of every image pair, at
     /// [`AUC_THRESHOLDS_DEG`].
     pub auc_pct: [f64; 4],
+    pub alignment: Align,
+    /// The standard deviations of the true centres along their principal axes, largest first.
+    pub center_spread: [f64; 3],
     pub per_image: Vec<ImageError>,
 }
 
@@ -73,7 +93,7 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
         .registered_images()
         .map(|im| (im.name.clone(), im.cam_from_world))
         .collect();
-    let e = evaluate(&estimated, &truth);
+    let e = evaluate(&estimated, &truth, args.align);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&e)?);
     } else {
@@ -83,7 +103,11 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
 }
 
 /// Evaluates `estimated` (image name, pose) against `truth`.
-pub fn evaluate(estimated: &[(String, Rigid3)], truth: &[GroundTruthCamera]) -> Evaluation {
+pub fn evaluate(
+    estimated: &[(String, Rigid3)],
+    truth: &[GroundTruthCamera],
+    alignment: Align,
+) -> Evaluation {
     let by_name: HashMap<&str, &Rigid3> = estimated.iter().map(|(n, p)| (n.as_str(), p)).collect();
     let pairs: Vec<(&GroundTruthCamera, Option<&Rigid3>)> = truth
         .iter()
@@ -105,14 +129,17 @@ pub fn evaluate(estimated: &[(String, Rigid3)], truth: &[GroundTruthCamera]) -> 
         / gt_centers.len() as f64)
         .sqrt();
 
-    let (src, dst): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = pairs
+    let (est, tru): (Vec<Rigid3>, Vec<Rigid3>) = pairs
         .iter()
-        .filter_map(|(gt, e)| e.map(|e| (e.center(), gt.cam_from_world.center())))
+        .filter_map(|(gt, e)| e.map(|e| (*e, gt.cam_from_world)))
         .unzip();
-    let align = if src.len() >= 3 {
-        Sim3::umeyama(&src, &dst)
-    } else {
-        None
+    let align = match alignment {
+        Align::Centers if est.len() >= 3 => {
+            let centers = |poses: &[Rigid3]| poses.iter().map(Rigid3::center).collect::<Vec<_>>();
+            Sim3::umeyama(&centers(&est), &centers(&tru))
+        }
+        Align::Centers => None,
+        Align::Poses => Sim3::align_poses(&est, &tru),
     };
     let per_image: Vec<ImageError> = pairs
         .iter()
@@ -163,8 +190,31 @@ pub fn evaluate(estimated: &[(String, Rigid3)], truth: &[GroundTruthCamera]) -> 
         center_error_max_rel: cen.iter().copied().reduce(f64::max),
         scene_size,
         auc_pct,
+        alignment,
+        center_spread: principal_spread(&gt_centers),
         per_image,
     }
+}
+
+/// The standard deviations of `points` along their principal axes, largest first.
+fn principal_spread(points: &[Vector3<f64>]) -> [f64; 3] {
+    if points.is_empty() {
+        return [0.0; 3];
+    }
+    let n = points.len() as f64;
+    let mean = points.iter().sum::<Vector3<f64>>() / n;
+    let cov = points
+        .iter()
+        .map(|p| (p - mean) * (p - mean).transpose())
+        .sum::<nalgebra::Matrix3<f64>>()
+        / n;
+    let mut sd: Vec<f64> = cov
+        .symmetric_eigenvalues()
+        .iter()
+        .map(|v| v.max(0.0).sqrt())
+        .collect();
+    sd.sort_by(|a, b| b.total_cmp(a));
+    [sd[0], sd[1], sd[2]]
 }
 
 /// The error of the pose of `j` relative to `i`: the larger of the rotation error and the angle between
@@ -262,6 +312,14 @@ pub fn format_report(e: &Evaluation) -> String {
         "relative pose AUC @1/3/5/10 deg: {:.1} / {:.1} / {:.1} / {:.1}\n",
         e.auc_pct[0], e.auc_pct[1], e.auc_pct[2], e.auc_pct[3]
     );
+    let [a, b, c] = e.center_spread;
+    if e.alignment == Align::Centers && b < NEAR_COLLINEAR_RATIO * a {
+        s += &format!(
+            "note: the true centres lie near a line (spread {a:.3} / {b:.3} / {c:.3}): the rotation about \
+             it is barely fixed by the centres and adds to every rotation error; --align poses fits it to \
+             the orientations\n"
+        );
+    }
     s
 }
 
@@ -316,7 +374,7 @@ mod tests {
             .iter()
             .map(|g| (g.name.clone(), s.transform_pose(&g.cam_from_world)))
             .collect();
-        let e = evaluate(&est, &truth);
+        let e = evaluate(&est, &truth, Align::Centers);
         assert_eq!(e.num_registered, 6);
         assert!(e.rotation_error_max_deg.unwrap() < 1e-6);
         assert!(e.center_error_max_rel.unwrap() < 1e-6);
@@ -326,7 +384,7 @@ mod tests {
             e.auc_pct
         );
         // Drop one image: 5 of its 15 pairs fail.
-        let e = evaluate(&est[1..], &truth);
+        let e = evaluate(&est[1..], &truth, Align::Centers);
         assert_eq!(e.num_registered, 5);
         assert!(
             (e.auc_pct[0] - 100.0 * 10.0 / 15.0).abs() < 1e-6,
@@ -339,12 +397,49 @@ mod tests {
         let turned =
             UnitQuaternion::from_euler_angles(2f64.to_radians(), 0.0, 0.0) * bad[0].1.rotation;
         bad[0].1 = Rigid3::from_center(turned, &center);
-        let e = evaluate(&bad, &truth);
+        let e = evaluate(&bad, &truth, Align::Centers);
         assert!(
             e.auc_pct[0] < 70.0 && e.auc_pct[3] > 80.0,
             "{:?}",
             e.auc_pct
         );
         assert!((e.rotation_error_max_deg.unwrap() - 2.0).abs() < 0.5);
+    }
+
+    #[test]
+    fn pose_alignment_fixes_the_roll_that_nearly_collinear_centres_leave_open() {
+        // A sideways walk: true centres 5 cm about the x axis, estimated ones 1 cm off the truth; every
+        // orientation exact.
+        let truth: Vec<GroundTruthCamera> = (0..5)
+            .map(|i| {
+                let c = Vector3::new(i as f64, 0.05 * (i % 2) as f64, 0.0);
+                let r = UnitQuaternion::from_euler_angles(0.05 * i as f64, 0.3, 0.0);
+                gt(&format!("{i}.png"), Rigid3::from_center(r, &c))
+            })
+            .collect();
+        let est: Vec<(String, Rigid3)> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, g)| {
+                let wobble = 0.01 * [1.0, -1.0, -1.0, 1.0, 0.5][i];
+                let c = g.cam_from_world.center() + Vector3::new(0.0, wobble, -wobble);
+                (
+                    g.name.clone(),
+                    Rigid3::from_center(g.cam_from_world.rotation, &c),
+                )
+            })
+            .collect();
+        let by_centers = evaluate(&est, &truth, Align::Centers);
+        let by_poses = evaluate(&est, &truth, Align::Poses);
+        let (c, p) = (
+            by_centers.rotation_error_max_deg.unwrap(),
+            by_poses.rotation_error_max_deg.unwrap(),
+        );
+        assert!(
+            p < 0.1 && c > 5.0 * p,
+            "centres alone: {c} deg, poses: {p} deg"
+        );
+        assert!(format_report(&by_centers).contains("near a line"));
+        assert!(!format_report(&by_poses).contains("near a line"));
     }
 }

@@ -60,6 +60,30 @@ fn unity_hall_writes_model_summary_and_figures() {
     );
     let model = cairn_io::colmap::read_model(&out.join("sparse/0")).unwrap();
     assert_eq!(model.num_reg_images(), 5);
+
+    // Against COLMAP 3.8 on the same images and K: every rotation within 0.5° once the model is aligned
+    // by its poses (the five centres lie near a line, which leaves the centre-only alignment a roll).
+    let Some(colmap) = cairn_testkit::data::dataset("colmap-reference/unity-hall-colmap-3.8/text")
+    else {
+        return;
+    };
+    let o = cairn(&[
+        &"evaluate",
+        &"--model",
+        &out.join("sparse/0"),
+        &"--ground-truth",
+        &colmap,
+        &"--format",
+        &"colmap",
+        &"--align",
+        &"poses",
+        &"--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(e["num_registered"], 5);
+    let max = e["rotation_error_max_deg"].as_f64().unwrap();
+    assert!(max < 0.5, "rotation error against COLMAP up to {max}°");
 }
 
 #[test]
