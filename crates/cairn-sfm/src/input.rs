@@ -19,13 +19,17 @@ pub struct InputImage {
     pub colors: Vec<[u8; 3]>,
 }
 
-/// The putative matches of one image pair: `(keypoint in a, keypoint in b)`. They may hold outliers: the
-/// mapper verifies every pair geometrically first.
+/// The matches of one image pair: `(keypoint in a, keypoint in b)`. Putative matches may hold outliers:
+/// the mapper verifies such a pair geometrically first.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PairInput {
     pub image_a: ImageId,
     pub image_b: ImageId,
     pub matches: Vec<(u32, u32)>,
+    /// The matches are already the inliers of a geometric verification (a feature database's
+    /// `two_view_geometries`): the mapper takes them all, and estimates the pair's two-view geometry
+    /// only if it needs its relative pose, as an initial-pair candidate.
+    pub verified: bool,
 }
 
 /// The mapper's input, independent of where the matches come from (a course match file, a feature

@@ -152,7 +152,30 @@ impl Mapper {
         info!(pairs = input.pairs.len(), "verifying image pairs");
         // Pairs are independent and each RANSAC has its own seed: verifying them in parallel gives the
         // same result as in sequence.
-        let verified: Vec<VerifiedPair> = input
+        // The two-view geometry of pair `k`, with a seed of its own.
+        let estimate = |k: usize| -> Result<TwoViewGeometry, SfmError> {
+            let pair = &input.pairs[k];
+            let (Some(ka), Some(kb)) = (keypoints.get(&pair.image_a), keypoints.get(&pair.image_b))
+            else {
+                return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
+            };
+            let x1: Vec<Vector2<f64>> = pair.matches.iter().map(|m| ka[m.0 as usize]).collect();
+            let x2: Vec<Vector2<f64>> = pair.matches.iter().map(|m| kb[m.1 as usize]).collect();
+            let cam_a = image_camera.get(&pair.image_a).and_then(|c| cameras.get(c));
+            let cam_b = image_camera.get(&pair.image_b).and_then(|c| cameras.get(c));
+            let (Some(cam_a), Some(cam_b)) = (cam_a, cam_b) else {
+                return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
+            };
+            let mut two_view = opts.two_view.clone();
+            two_view.ransac.seed = opts.seed.wrapping_add(1000 * k as u64);
+            Ok(two_view_geometry(
+                &x1,
+                &x2,
+                Some((cam_a, cam_b)),
+                &two_view,
+            )?)
+        };
+        let mut verified: Vec<VerifiedPair> = input
             .pairs
             .par_iter()
             .enumerate()
@@ -173,21 +196,12 @@ impl Mapper {
                     vp.note = Some(format!("too few matches ({n} < {min_matches})"));
                     return Ok(vp);
                 }
-                let (Some(ka), Some(kb)) =
-                    (keypoints.get(&pair.image_a), keypoints.get(&pair.image_b))
-                else {
-                    return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
-                };
-                let x1: Vec<Vector2<f64>> = pair.matches.iter().map(|m| ka[m.0 as usize]).collect();
-                let x2: Vec<Vector2<f64>> = pair.matches.iter().map(|m| kb[m.1 as usize]).collect();
-                let cam_a = image_camera.get(&pair.image_a).and_then(|c| cameras.get(c));
-                let cam_b = image_camera.get(&pair.image_b).and_then(|c| cameras.get(c));
-                let (Some(cam_a), Some(cam_b)) = (cam_a, cam_b) else {
-                    return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
-                };
-                let mut two_view = opts.two_view.clone();
-                two_view.ransac.seed = opts.seed.wrapping_add(1000 * k as u64);
-                let geometry = two_view_geometry(&x1, &x2, Some((cam_a, cam_b)), &two_view)?;
+                if pair.verified {
+                    vp.inlier_mask = vec![true; n];
+                    vp.used = true;
+                    return Ok(vp);
+                }
+                let geometry = estimate(k)?;
                 vp.inlier_mask = geometry.inlier_mask.clone();
                 if geometry.configuration == TwoViewConfiguration::Degenerate
                     || geometry.num_inliers < opts.min_pair_inliers
@@ -282,47 +296,47 @@ impl Mapper {
             num_track_conflicts: state.tracks.num_conflicts,
             ..Default::default()
         };
-        for vp in &verified {
-            let g = vp.geometry.as_ref();
-            summary.pairs.push(PairReport {
-                image_a: name(vp.image_a),
-                image_b: name(vp.image_b),
-                num_matches: vp.matches.len(),
-                num_inliers: g.map_or(0, |g| g.num_inliers),
-                configuration: g.map_or("NotVerified".into(), |g| format!("{:?}", g.configuration)),
-                num_inliers_e: g.map_or(0, |g| g.num_inliers_e),
-                num_inliers_f: g.map_or(0, |g| g.num_inliers_f),
-                num_inliers_h: g.map_or(0, |g| g.num_inliers_h),
-                median_tri_angle_deg: g.and_then(|g| g.median_tri_angle_deg),
-                used: vp.used,
-                note: vp.note.clone(),
-            });
-        }
-
         seconds.verification = lap();
 
         // ---- initial pair: many inliers, not planar, enough triangulation angle; several tried ----
-        let mut candidates: Vec<(usize, &TwoViewGeometry)> = verified
-            .iter()
-            .enumerate()
-            .filter(|(_, vp)| vp.used)
-            .filter_map(|(i, vp)| vp.geometry.as_ref().map(|g| (i, g)))
-            .filter(|(_, g)| {
-                matches!(
-                    g.configuration,
-                    TwoViewConfiguration::Calibrated | TwoViewConfiguration::Uncalibrated
-                ) && g.cam2_from_cam1.is_some()
-                    && g.num_inliers >= opts.init_min_inliers
-                    && g.median_tri_angle_deg.unwrap_or(0.0) >= opts.init_min_tri_angle_deg
-                    && (g.num_inliers_h as f64)
-                        <= opts.init_max_h_inlier_ratio
-                            * g.num_inliers_e.max(g.num_inliers_f) as f64
-            })
-            .collect();
-        candidates.sort_by(|a, b| b.1.num_inliers.cmp(&a.1.num_inliers).then(a.0.cmp(&b.0)));
+        let qualifies = |g: &TwoViewGeometry| {
+            matches!(
+                g.configuration,
+                TwoViewConfiguration::Calibrated | TwoViewConfiguration::Uncalibrated
+            ) && g.cam2_from_cam1.is_some()
+                && g.num_inliers >= opts.init_min_inliers
+                && g.median_tri_angle_deg.unwrap_or(0.0) >= opts.init_min_tri_angle_deg
+                && (g.num_inliers_h as f64)
+                    <= opts.init_max_h_inlier_ratio * g.num_inliers_e.max(g.num_inliers_f) as f64
+        };
+        let support = |vp: &VerifiedPair| {
+            vp.geometry
+                .as_ref()
+                .map_or(vp.inlier_mask.iter().filter(|b| **b).count(), |g| {
+                    g.num_inliers
+                })
+        };
+        let mut order: Vec<usize> = (0..verified.len()).filter(|&i| verified[i].used).collect();
+        order.sort_by(|&a, &b| {
+            support(&verified[b])
+                .cmp(&support(&verified[a]))
+                .then(a.cmp(&b))
+        });
         let mut initial_report = None;
-        for &(i, g) in candidates.iter().take(opts.init_num_candidates) {
+        let mut num_candidates = 0;
+        for i in order {
+            if num_candidates == opts.init_num_candidates {
+                break;
+            }
+            // Pre-verified pairs get their two-view geometry here, only as far down the list as needed.
+            if verified[i].geometry.is_none() {
+                verified[i].geometry = Some(estimate(i)?);
+            }
             let vp = &verified[i];
+            let Some(g) = vp.geometry.as_ref().filter(|g| qualifies(g)) else {
+                continue;
+            };
+            num_candidates += 1;
             let Some(cam2_from_cam1) = g.cam2_from_cam1 else {
                 continue;
             };
@@ -352,11 +366,34 @@ impl Mapper {
             }
         }
         seconds.initial_pair = lap();
+        for vp in &verified {
+            let g = vp.geometry.as_ref();
+            summary.pairs.push(PairReport {
+                image_a: name(vp.image_a),
+                image_b: name(vp.image_b),
+                num_matches: vp.matches.len(),
+                num_inliers: g.map_or(if vp.used { vp.matches.len() } else { 0 }, |g| {
+                    g.num_inliers
+                }),
+                configuration: match g {
+                    Some(g) => format!("{:?}", g.configuration),
+                    None if vp.used => "VerifiedBefore".into(),
+                    None => "NotVerified".into(),
+                },
+                num_inliers_e: g.map_or(0, |g| g.num_inliers_e),
+                num_inliers_f: g.map_or(0, |g| g.num_inliers_f),
+                num_inliers_h: g.map_or(0, |g| g.num_inliers_h),
+                median_tri_angle_deg: g.and_then(|g| g.median_tri_angle_deg),
+                used: vp.used,
+                note: vp.note.clone(),
+            });
+        }
+
         let mut failures: BTreeMap<ImageId, String> = BTreeMap::new();
         if initial_report.is_none() {
             state.rec = empty.clone();
             warn!("no initial pair: nothing registered");
-            let reason = if candidates.is_empty() {
+            let reason = if num_candidates == 0 {
                 "no pair qualifies as initial pair (inliers, homography ratio, triangulation angle)"
             } else {
                 "no initial pair kept enough points"

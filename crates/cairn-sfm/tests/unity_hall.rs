@@ -47,6 +47,7 @@ fn unity_hall_matches_colmap() {
                 image_a: p.image_a,
                 image_b: p.image_b,
                 matches: p.matches.clone(),
+                verified: false,
             })
             .collect(),
     };

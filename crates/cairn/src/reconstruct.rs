@@ -499,6 +499,7 @@ fn match_graph(
             image_a: ImageId(a as u32),
             image_b: ImageId(b as u32),
             matches: g.inlier_matches.iter().map(|m| (m[0], m[1])).collect(),
+            verified: true,
         });
     }
     Ok(MatchGraph {

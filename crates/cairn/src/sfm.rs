@@ -110,6 +110,7 @@ pub fn run(args: SfmArgs) -> Result<()> {
                 image_a: p.image_a,
                 image_b: p.image_b,
                 matches: p.matches.clone(),
+                verified: false,
             })
             .collect(),
     };
