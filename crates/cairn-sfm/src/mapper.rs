@@ -801,6 +801,18 @@ impl State<'_> {
 
     /// For every unregistered image, how many of its keypoints belong to a track with a point.
     fn count_2d3d(&self) -> Vec<(ImageId, usize, u64)> {
+        // Which tracks have a point, from the points' observations: one pass over the model instead of a
+        // search through the track of every keypoint of every unregistered image.
+        let mut has_point = vec![false; self.tracks.len()];
+        for (_, point) in self.rec.points3d() {
+            if let Some(&t) = point
+                .track()
+                .iter()
+                .find_map(|el| self.tracks.track_of.get(&(el.image_id, el.point2d_idx)))
+            {
+                has_point[t] = true;
+            }
+        }
         self.rec
             .images()
             .filter(|i| !i.is_registered())
@@ -815,7 +827,7 @@ impl State<'_> {
                         .tracks
                         .track_of
                         .get(&(i.id(), k as u32))
-                        .is_some_and(|&t| self.point_of_track(t).is_some());
+                        .is_some_and(|&t| has_point[t]);
                     if seen {
                         n += 1;
                         pyramid.add(p.xy.x / w, p.xy.y / h);
