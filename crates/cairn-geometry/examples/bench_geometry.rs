@@ -1,7 +1,9 @@
 //! Cairn's side of the estimator benchmark in `bench/geometry/` (see its README).
 //!
-//! `bench_geometry export FILE` writes seeded synthetic problems (testkit scenes: F and E on general scenes,
-//! H on planar ones, PnP on 2D-3D sets; 0.5 px noise; 0 / 30 / 60 % outliers) to a text file;
+//! `bench_geometry export FILE [COUNT]` writes seeded synthetic problems (testkit scenes: F and E on general
+//! scenes, H on planar ones, PnP on 2D-3D sets; 0.5 px noise; 0 / 30 / 60 % outliers; `COUNT` seeds per
+//! estimator and level, 10 by default, at most 100; the first 10 are the same problems for any count) to a
+//! text file;
 //! `bench_geometry run FILE OUT [REPS]` runs Cairn's RANSAC on each problem `REPS` times and writes, per
 //! problem, the median time per call, the model and the inlier mask. The Python side runs OpenCV and
 //! PoseLib on the same file and judges all three the same way.
@@ -65,19 +67,31 @@ impl CpuClock {
 const MAX_ERROR_PX: f64 = 2.0;
 const CONFIDENCE: f64 = 0.9999;
 const OUTLIER_RATIOS: [f64; 3] = [0.0, 0.3, 0.6];
+/// Seeds per estimator and outlier level by default, and at most (below 100, the levels and the kinds never
+/// share a seed).
 const SEEDS_PER_LEVEL: u64 = 10;
+const MAX_SEEDS_PER_LEVEL: u64 = 100;
 const WIDTH: u64 = 640;
 const HEIGHT: u64 = 480;
 
 fn usage() -> ! {
-    eprintln!("usage: bench_geometry export FILE | bench_geometry run FILE OUT [REPS]");
+    eprintln!("usage: bench_geometry export FILE [COUNT] | bench_geometry run FILE OUT [REPS]");
     std::process::exit(2)
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     match args.get(1).map(String::as_str) {
-        Some("export") if args.len() == 3 => export(&args[2]),
+        Some("export") if args.len() == 3 || args.len() == 4 => {
+            let count = match args.get(3) {
+                None => SEEDS_PER_LEVEL,
+                Some(c) => match c.parse() {
+                    Ok(c) if (1..=MAX_SEEDS_PER_LEVEL).contains(&c) => c,
+                    _ => usage(),
+                },
+            };
+            export(&args[2], count)
+        }
         Some("run") if args.len() >= 4 => {
             let reps = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(5);
             run(&args[2], &args[3], reps)
@@ -103,14 +117,14 @@ fn pair_scene(seed: u64, outliers: f64, points: PointLayout) -> SyntheticScene {
     .expect("valid scene config")
 }
 
-fn export(path: &str) {
+fn export(path: &str, seeds_per_level: u64) {
     let mut out = String::new();
     writeln!(out, "# cairn geometry benchmark problems").ok();
     writeln!(out, "settings {MAX_ERROR_PX} {CONFIDENCE} {WIDTH} {HEIGHT}").ok();
     let mut id = 0;
     for kind in ["F", "E", "H", "PNP"] {
         for (level, &ratio) in OUTLIER_RATIOS.iter().enumerate() {
-            for s in 0..SEEDS_PER_LEVEL {
+            for s in 0..seeds_per_level {
                 let seed = 1000 * (level as u64 + 1) + s + 100 * kind.len() as u64;
                 id += 1;
                 if kind == "PNP" {
