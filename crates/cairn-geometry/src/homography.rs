@@ -130,7 +130,8 @@ fn has_collinear_triple(p: &[Vector2<f64>]) -> bool {
 }
 
 /// RANSAC estimator of H from pixel matches; residual: squared symmetric transfer error in px². The local
-/// optimisation re-fits by the DLT on the inliers; the final model is refined by [`refine_homography`].
+/// optimisation re-fits by the DLT on the inliers; the final model is refined by [`refine_homography`] on the
+/// matches within twice the threshold.
 #[derive(Clone, Debug)]
 pub struct HomographyEstimator<'a> {
     x1: &'a [Vector2<f64>],
@@ -230,6 +231,18 @@ impl Estimator for HomographyEstimator<'_> {
     /// and least squares is the maximum-likelihood fit of Gaussian noise.
     fn refine(&self, inliers: &[usize], model: &Homography) -> Option<Homography> {
         self.refine_with(inliers, model, Loss::Trivial)
+    }
+
+    /// The final least-squares refinement fits the matches within twice the threshold: a model's inliers
+    /// are the matches it already fits, so a set cut at the threshold of an imperfect model pulls the fit
+    /// back towards that model, and it drops the true matches whose noise, magnified where the homography
+    /// stretches the image, carries them past the threshold (a tenth of them in the benchmark's planar
+    /// scenes). The wider set holds still few outliers (about `4π t² / (w h)` each, 1.6·10⁻⁴ at 2 px). On the
+    /// 50 problems per level of `bench/geometry` (`COUNT=50`) it lowered the median transfer error of the
+    /// true points by 4, 21 and 22 % at 0, 30 and 60 % outliers (0.1014 -> 0.0806 px at 30 %); 1.5 gave
+    /// a little less, 2.5 and 3 the same as 2.
+    fn final_fit_factor(&self) -> f64 {
+        2.0
     }
 }
 

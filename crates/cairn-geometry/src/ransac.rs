@@ -11,12 +11,13 @@
 //!    repeated while the score improves);
 //! 5. stop after `k = log(1 - p) / log(1 - w^s)` trials (confidence `p`, best inlier ratio `w`, sample size
 //!    `s`), clamped to `[min_trials, max_trials]`;
-//! 6. refine the final model non-linearly on its inliers ([`Estimator::refine_final`]: Levenberg-Marquardt
-//!    with analytic Jacobians, under a Cauchy loss scaled by the threshold for F and E, least squares for H
-//!    and the absolute pose),
-//!    kept unless it raises the MSAC score by more than 1 %. Once, at the end: the refinement is the
-//!    expensive part of the local optimisation and only the final model needs it (the re-fits already
-//!    steer the search).
+//! 6. refine the final model non-linearly ([`Estimator::refine_final`]: Levenberg-Marquardt with analytic
+//!    Jacobians, under a Cauchy loss scaled by the threshold for F and E, least squares for H and the
+//!    absolute pose) on the matches within [`Estimator::final_fit_factor`] times the threshold (its
+//!    inliers; twice the threshold for H), kept unless it raises the MSAC score by more than 1 %; where the
+//!    refined model's set differs from the one it was fitted on, refine once more on the new set. At the
+//!    end only: the refinement is the expensive part of the local optimisation and only the final model
+//!    needs it (the re-fits already steer the search).
 //!
 //! Everything random comes from the sampler's generator, seeded by [`RansacOptions::seed`]: the same input
 //! and seed give the same report.
@@ -61,6 +62,11 @@ pub trait Estimator {
     ) -> Option<Self::Model> {
         self.refine(inliers, model)
     }
+    /// The final refinement fits the matches within this factor (at least 1) times the threshold of the
+    /// model: 1 by default (its inliers); the homography estimator widens it.
+    fn final_fit_factor(&self) -> f64 {
+        1.0
+    }
 }
 
 /// The robust loss of the final refinement of F and E at threshold `max_error_px`: Cauchy with half the
@@ -77,6 +83,10 @@ pub fn final_loss(max_error_px: f64) -> crate::Loss {
 /// trades a little of the truncated squared error for less weight on the residuals near the threshold (the
 /// observed trade is below 0.1 %); a larger rise would mean the refinement left the model's basin.
 const FINAL_REFINE_SLACK: f64 = 0.01;
+
+/// At most this many final refinements: the first on the inliers of the best model, each further one on the
+/// inliers of the previous refinement where they changed.
+const FINAL_REFINE_ROUNDS: usize = 2;
 
 /// Draws minimal samples: `out.len()` distinct indices in `0..num_data`.
 pub trait Sampler {
@@ -423,19 +433,15 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             max_trials = needed.max(opts.min_trials).min(opts.max_trials);
         }
         report.num_trials = trial;
-        if opts.local_optimization
-            && let Some(model) = &best
-            && inliers.len() > s
-            && let Some(refined) = estimator.refine_final(&inliers, model, opts.max_error_px)
-        {
-            let bound = best_score * (1.0 + FINAL_REFINE_SLACK);
-            let refined_score = self.score_collect(estimator, &refined, bound, &mut scratch);
-            if refined_score <= bound {
-                best_score = refined_score;
-                best = Some(refined);
-                std::mem::swap(&mut inliers, &mut scratch);
-                report.num_lo_improvements += 1;
-            }
+        if opts.local_optimization {
+            self.refine_final(
+                estimator,
+                &mut best,
+                &mut best_score,
+                &mut inliers,
+                &mut scratch,
+                &mut report,
+            );
         }
         if let Some(model) = best {
             let enough =
@@ -450,6 +456,65 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
             }
         }
         report
+    }
+
+    /// The final refinement ([`Estimator::refine_final`]) of `best` on the matches within
+    /// [`Estimator::final_fit_factor`] times the threshold, repeated from the refined model while that set
+    /// changes (at most [`FINAL_REFINE_ROUNDS`] refinements); each refined model is kept unless it raises the
+    /// MSAC score of the model before the first by more than [`FINAL_REFINE_SLACK`]. `inliers` holds the
+    /// inliers of `best` on entry and on return.
+    fn refine_final<E: Estimator>(
+        &self,
+        estimator: &E,
+        best: &mut Option<E::Model>,
+        best_score: &mut f64,
+        inliers: &mut Vec<usize>,
+        scratch: &mut Vec<usize>,
+        report: &mut RansacReport<E::Model>,
+    ) {
+        let s = estimator.sample_size();
+        let threshold = self.options.max_error_px;
+        let factor = estimator.final_fit_factor().max(1.0);
+        let fit_sq = (factor * threshold) * (factor * threshold);
+        // The matches the refinement fits: the inliers, or those within the wider bound.
+        let collect = |model: &E::Model, inliers: &[usize], out: &mut Vec<usize>| {
+            out.clear();
+            if factor > 1.0 {
+                out.extend(
+                    (0..estimator.num_data())
+                        .filter(|&i| estimator.residual_sq(model, i) <= fit_sq),
+                );
+            } else {
+                out.extend_from_slice(inliers);
+            }
+        };
+        let Some(model) = best.as_ref() else { return };
+        let mut fit_set = Vec::with_capacity(estimator.num_data());
+        collect(model, inliers, &mut fit_set);
+        let bound = *best_score * (1.0 + FINAL_REFINE_SLACK);
+        for _ in 0..FINAL_REFINE_ROUNDS {
+            let Some(model) = best.as_ref() else { return };
+            if fit_set.len() <= s {
+                return;
+            }
+            let Some(refined) = estimator.refine_final(&fit_set, model, threshold) else {
+                return;
+            };
+            let refined_score = self.score_collect(estimator, &refined, bound, scratch);
+            if refined_score > bound {
+                return;
+            }
+            *best_score = refined_score;
+            std::mem::swap(inliers, scratch);
+            report.num_lo_improvements += 1;
+            // `scratch` (the previous inliers) now takes the refined model's fit set.
+            collect(&refined, inliers, scratch);
+            *best = Some(refined);
+            if *scratch == fit_set {
+                return;
+            }
+            std::mem::swap(&mut fit_set, scratch);
+        }
     }
 
     /// LO step: re-fit on the inliers while the score improves. `inliers` holds the inliers of `model` on
