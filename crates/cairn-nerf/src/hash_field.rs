@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::NerfError;
 use crate::field::Field;
+use crate::gemm::Backend;
 use crate::hash_grid::{HashGrid, HashGridConfig};
 use crate::mlp::{Act, LayerSpec, Mlp, MlpWorkspace, Src};
 use crate::sh::{SH_DIM, sh_encode};
@@ -62,7 +63,7 @@ impl HashField {
         let grid = HashGrid::new(config.grid.clone())?;
         let h = config.hidden;
         let layer = |sources: Vec<Src>, out, act| LayerSpec { sources, out, act };
-        let mlp = Mlp::new(
+        let mut mlp = Mlp::new(
             vec![grid.dim(), SH_DIM],
             vec![
                 layer(vec![Src::Input(0)], h, Act::Relu),
@@ -72,6 +73,9 @@ impl HashField {
                 layer(vec![Src::Layer(3)], 3, Act::None),
             ],
         );
+        // The 64-wide products are small next to the hash encoding, and with the AMX path the field
+        // trained slower on lego (24 vs 30 steps in a minute, BENCHMARKS.md): keep them on f32.
+        mlp.backend = Backend::F32;
         Ok(Self { config, grid, mlp })
     }
 
@@ -216,7 +220,7 @@ mod tests {
         })
         .unwrap();
         // Finite differences need the f32 products.
-        field.mlp.backend = crate::gemm::Backend::F32;
+        field.mlp.backend = Backend::F32;
         field
     }
 
