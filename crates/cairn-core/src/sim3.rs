@@ -145,6 +145,23 @@ fn frame_points(poses: &[Rigid3]) -> Option<Vec<Vector3<f64>>> {
     Some(points)
 }
 
+/// The standard deviations of `points` along their principal axes, largest first (zeros for none).
+pub fn principal_spread(points: &[Vector3<f64>]) -> [f64; 3] {
+    if points.is_empty() {
+        return [0.0; 3];
+    }
+    let n = points.len() as f64;
+    let mean = points.iter().sum::<Vector3<f64>>() / n;
+    let cov = points
+        .iter()
+        .map(|p| (p - mean) * (p - mean).transpose())
+        .sum::<Matrix3<f64>>()
+        / n;
+    let mut sd = cov.symmetric_eigenvalues().map(|v| v.max(0.0).sqrt());
+    sd.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
+    [sd[0], sd[1], sd[2]]
+}
+
 /// The RMS distance of `points` from their mean (0 for none).
 pub fn rms_spread(points: &[Vector3<f64>]) -> f64 {
     if points.is_empty() {

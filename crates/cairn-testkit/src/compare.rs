@@ -169,17 +169,8 @@ fn align_with_axes(pairs: &[(&Image, &Image)]) -> Option<Sim3> {
 }
 
 fn is_collinear(points: &[Vector3<f64>]) -> bool {
-    let n = points.len() as f64;
-    let mean = points.iter().sum::<Vector3<f64>>() / n;
-    let cov = points
-        .iter()
-        .map(|p| (p - mean) * (p - mean).transpose())
-        .sum::<nalgebra::Matrix3<f64>>()
-        / n;
-    let mut eig: Vec<f64> = cov.symmetric_eigenvalues().iter().copied().collect();
-    eig.sort_by(|a, b| b.total_cmp(a));
-    // The eigenvalues are variances: compare standard deviations.
-    eig[1].max(0.0).sqrt() <= COLLINEAR_RATIO * eig[0].max(0.0).sqrt()
+    let [first, second, _] = cairn_core::sim3::principal_spread(points);
+    second <= COLLINEAR_RATIO * first
 }
 
 fn max_distance(points: &[Vector3<f64>]) -> f64 {

@@ -191,30 +191,9 @@ pub fn evaluate(
         scene_size,
         auc_pct,
         alignment,
-        center_spread: principal_spread(&gt_centers),
+        center_spread: cairn_core::sim3::principal_spread(&gt_centers),
         per_image,
     }
-}
-
-/// The standard deviations of `points` along their principal axes, largest first.
-fn principal_spread(points: &[Vector3<f64>]) -> [f64; 3] {
-    if points.is_empty() {
-        return [0.0; 3];
-    }
-    let n = points.len() as f64;
-    let mean = points.iter().sum::<Vector3<f64>>() / n;
-    let cov = points
-        .iter()
-        .map(|p| (p - mean) * (p - mean).transpose())
-        .sum::<nalgebra::Matrix3<f64>>()
-        / n;
-    let mut sd: Vec<f64> = cov
-        .symmetric_eigenvalues()
-        .iter()
-        .map(|v| v.max(0.0).sqrt())
-        .collect();
-    sd.sort_by(|a, b| b.total_cmp(a));
-    [sd[0], sd[1], sd[2]]
 }
 
 /// The error of the pose of `j` relative to `i`: the larger of the rotation error and the angle between
