@@ -305,6 +305,23 @@ fn pack_b_avx512(b: &View, k0: usize, n0: usize, dst: &mut [u16]) {
     pack_b_tile(b, k0, n0, dst)
 }
 
+// Elsewhere the products are never called (no AMX); these keep the crate compiling.
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn pack_a_avx512(
+    a: &View,
+    m0: usize,
+    k0: usize,
+    dst: &mut [u16],
+    sums: Option<&mut [[f32; 16]]>,
+) {
+    pack_a_tile(a, m0, k0, dst, sums)
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn pack_b_avx512(b: &View, k0: usize, n0: usize, dst: &mut [u16]) {
+    pack_b_tile(b, k0, n0, dst)
+}
+
 /// `Σ col ⊙ [mask > 0]` (the bias gradient of a ReLU layer) in 16 lanes, compiled for AVX-512 where
 /// the CPU has it; the summation order is fixed, so the result is deterministic.
 pub fn col_sum(col: &[f32], mask: Option<&[f32]>) -> f32 {

@@ -3,7 +3,8 @@
 //! The pieces, each usable alone: [`rays`] (pixel-centre rays through any Cairn camera model),
 //! [`encoding`] (frequency positional encoding), [`hash_grid`] (Instant-NGP's multiresolution hash
 //! encoding), [`sh`] (spherical harmonics of the direction), [`hash_field`] (the hash-grid field), [`mlp`] (networks with hand-written forward/backward on
-//! column-major `f32` batches, products on faer's GEMM), [`field`] (the [`Field`] trait and the vanilla
+//! column-major `f32` batches, products on faer's f32 GEMM or, where the CPU has AMX, on [`gemm`]'s bf16
+//! tiles with f32 accumulation), [`field`] (the [`Field`] trait and the vanilla
 //! field with the course's and the paper's presets), [`sampler`] (stratified and hierarchical),
 //! [`render`] (volume rendering and its gradient), [`adam`] (the optimiser, its state apart from the
 //! parameters), [`model`] (coarse + fine model and the [`Engine`]: one worker per core, one batch share
