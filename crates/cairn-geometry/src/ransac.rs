@@ -14,8 +14,8 @@
 //! 6. refine the final model non-linearly ([`Estimator::refine_final`]: Levenberg-Marquardt with analytic
 //!    Jacobians, under a Cauchy loss scaled by the threshold for F and E, least squares for H and the
 //!    absolute pose) on the matches within [`Estimator::final_fit_factor`] times the threshold (its
-//!    inliers; twice the threshold for H), kept unless it raises the MSAC score by more than 1 %; where the
-//!    refined model's set differs from the one it was fitted on, refine once more on the new set. At the
+//!    inliers; twice the threshold for H), kept unless it raises the MSAC score by more than 1 %; for H, where
+//!    the refined model's set differs from the one it was fitted on, refine once more on the new set. At the
 //!    end only: the refinement is the expensive part of the local optimisation and only the final model
 //!    needs it (the re-fits already steer the search).
 //!
@@ -84,8 +84,9 @@ pub fn final_loss(max_error_px: f64) -> crate::Loss {
 /// observed trade is below 0.1 %); a larger rise would mean the refinement left the model's basin.
 const FINAL_REFINE_SLACK: f64 = 0.01;
 
-/// At most this many final refinements: the first on the inliers of the best model, each further one on the
-/// inliers of the previous refinement where they changed.
+/// At most this many final refinements on a set wider than the inliers (`Estimator::final_fit_factor` above
+/// 1): the first on the set of the best model, each further one on that of the previous refinement where it
+/// changed. On the inliers themselves, one refinement.
 const FINAL_REFINE_ROUNDS: usize = 2;
 
 /// Draws minimal samples: `out.len()` distinct indices in `0..num_data`.
@@ -460,7 +461,7 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
 
     /// The final refinement ([`Estimator::refine_final`]) of `best` on the matches within
     /// [`Estimator::final_fit_factor`] times the threshold, repeated from the refined model while that set
-    /// changes (at most [`FINAL_REFINE_ROUNDS`] refinements); each refined model is kept unless it raises the
+    /// changes where it is wider than the inliers (at most [`FINAL_REFINE_ROUNDS`] refinements); each refined model is kept unless it raises the
     /// MSAC score of the model before the first by more than [`FINAL_REFINE_SLACK`]. `inliers` holds the
     /// inliers of `best` on entry and on return.
     fn refine_final<E: Estimator>(
@@ -492,7 +493,12 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         let mut fit_set = Vec::with_capacity(estimator.num_data());
         collect(model, inliers, &mut fit_set);
         let bound = *best_score * (1.0 + FINAL_REFINE_SLACK);
-        for _ in 0..FINAL_REFINE_ROUNDS {
+        // Only a set wider than the inliers is refined again: for the inliers themselves (F, E, PnP) a second
+        // refinement on the re-collected set gained nothing on the benchmark's 50 problems per cell beyond
+        // noise and, one match more in F, turned Unity Hall pair 1-4 uncalibrated (E/F inliers 191/202, under
+        // the 0.95 ratio).
+        let rounds = if factor > 1.0 { FINAL_REFINE_ROUNDS } else { 1 };
+        for _ in 0..rounds {
             let Some(model) = best.as_ref() else { return };
             if fit_set.len() <= s {
                 return;

@@ -74,7 +74,7 @@ fn unity_hall_fundamental_ransac_per_pair() {
     )
     .expect("camera");
     eprintln!(
-        "pair   matches  F-inliers  ratio  median Sampson (px)  | two-view: config, E inliers, rotation (deg), median tri angle (deg)"
+        "pair   matches  F-inliers  ratio  median Sampson (px)  | two-view: config, E inliers, rotation (deg), median tri angle (deg) (its F and H inliers)"
     );
     for (&(i, j), matches) in &pairs {
         let x1: Vec<_> = matches.iter().map(|m| m.0).collect();
@@ -112,7 +112,7 @@ fn unity_hall_fundamental_ransac_per_pair() {
         .expect("two-view");
         let rot = g.cam2_from_cam1.map(|p| p.rotation.angle().to_degrees());
         eprintln!(
-            "{i}-{j}    {:5}    {:5}     {:.2}   {median:.3}                | {:?}, {}, {:?}, {:?}",
+            "{i}-{j}    {:5}    {:5}     {:.2}   {median:.3}                | {:?}, {}, {:?}, {:?} (F {}, H {})",
             matches.len(),
             report.num_inliers,
             report.inlier_ratio(),
@@ -120,6 +120,8 @@ fn unity_hall_fundamental_ransac_per_pair() {
             g.num_inliers_e,
             rot.map(|r| (r * 100.0).round() / 100.0),
             g.median_tri_angle_deg.map(|a| (a * 100.0).round() / 100.0),
+            g.num_inliers_f,
+            g.num_inliers_h,
         );
         assert!(
             report.num_inliers >= 8 && report.inlier_ratio() > 0.3,
