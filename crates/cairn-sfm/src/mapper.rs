@@ -322,10 +322,28 @@ impl Mapper {
                 .cmp(&support(&verified[a]))
                 .then(a.cmp(&b))
         });
-        let mut initial_report = None;
+        // The qualifying candidates (at most `init_num_candidates`) are reconstructed, and the one whose
+        // two-view model keeps the most points after bundle adjustment and filtering is kept. A two-view
+        // model's points are about its pair's inliers (give or take what the tracks add and the filter
+        // drops), and candidates come in order of inliers: the search stops at the first candidate with
+        // no more inliers than the best model has points.
+        // (attempt index, its model and gauge, its report)
+        type Kept = (
+            usize,
+            Reconstruction,
+            Option<(ImageId, ImageId)>,
+            InitialPairReport,
+        );
+        let mut best: Option<Kept> = None;
         let mut num_candidates = 0;
         for i in order {
             if num_candidates == opts.init_num_candidates {
+                break;
+            }
+            let best_points = best
+                .as_ref()
+                .map_or(0, |b| summary.initial_pair_attempts[b.0].num_points);
+            if best.is_some() && support(&verified[i]) <= best_points {
                 break;
             }
             // Pre-verified pairs get their two-view geometry here, only as far down the list as needed.
@@ -342,28 +360,46 @@ impl Mapper {
             };
             state.rec = empty.clone();
             let (report, num_points) = state.init_pair(vp.image_a, vp.image_b, cam2_from_cam1)?;
-            let accepted = num_points >= opts.init_min_points;
-            info!(a = %name(vp.image_a), b = %name(vp.image_b), points = num_points, accepted, "initial pair tried");
+            let enough = num_points >= opts.init_min_points;
+            info!(a = %name(vp.image_a), b = %name(vp.image_b), points = num_points, enough, "initial pair tried");
             summary.initial_pair_attempts.push(InitialPairAttempt {
                 image_a: name(vp.image_a),
                 image_b: name(vp.image_b),
                 num_inliers: g.num_inliers,
                 median_tri_angle_deg: g.median_tri_angle_deg,
-                accepted,
+                accepted: false,
                 num_points,
-                reason: (!accepted).then(|| {
+                reason: (!enough).then(|| {
                     format!(
                         "only {num_points} points after bundle adjustment (< {})",
                         opts.init_min_points
                     )
                 }),
             });
-            if accepted {
-                summary.initial_pair = Some([name(vp.image_a), name(vp.image_b)]);
-                summary.registered_images = vec![name(vp.image_a), name(vp.image_b)];
-                initial_report = Some(report);
-                break;
+            if enough && num_points > best_points {
+                let k = summary.initial_pair_attempts.len() - 1;
+                best = Some((k, std::mem::take(&mut state.rec), state.gauge, report));
             }
+        }
+        let mut initial_report = None;
+        if let Some((k, rec, gauge, report)) = best {
+            let kept_points = summary.initial_pair_attempts[k].num_points;
+            for (j, a) in summary.initial_pair_attempts.iter_mut().enumerate() {
+                if j == k {
+                    a.accepted = true;
+                } else if a.reason.is_none() {
+                    a.reason = Some(format!(
+                        "{} points, fewer than the kept pair's {kept_points}",
+                        a.num_points
+                    ));
+                }
+            }
+            let kept = &summary.initial_pair_attempts[k];
+            summary.initial_pair = Some([kept.image_a.clone(), kept.image_b.clone()]);
+            summary.registered_images = vec![kept.image_a.clone(), kept.image_b.clone()];
+            state.rec = rec;
+            state.gauge = gauge;
+            initial_report = Some(report);
         }
         seconds.initial_pair = lap();
         for vp in &verified {

@@ -20,7 +20,8 @@ pub struct MapperOptions {
     /// … and a homography that explains at most this fraction of its E/F inliers (not a plane or a pure
     /// rotation). Default 0.8.
     pub init_max_h_inlier_ratio: f64,
-    /// How many candidate initial pairs are tried before giving up. Default 5.
+    /// At most this many candidate initial pairs are reconstructed; the one whose two-view model keeps
+    /// the most points is kept. Default 5.
     pub init_num_candidates: usize,
     /// The initial pair is accepted when at least this many points survive its bundle adjustment. Default 30.
     pub init_min_points: usize,
