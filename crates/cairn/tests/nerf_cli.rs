@@ -42,6 +42,22 @@ fn train(data: &Path, out: &Path, model: &str, steps: &str, extra: &[&str]) -> O
     cairn(&args)
 }
 
+/// `cairn nerf orbit` of the checkpoint in `out` into `gif`.
+fn orbit(out: &Path, gif: &Path, frames: &str, size: &str) -> Output {
+    cairn(&[
+        &"nerf",
+        &"orbit",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--out",
+        &gif,
+        &"--frames",
+        &frames,
+        &"--size",
+        &size,
+    ])
+}
+
 #[test]
 fn train_resume_render_and_orbit_the_vanilla_field() {
     let Some(lego) = dataset("nerf-synthetic-lego") else {
@@ -88,18 +104,7 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert_eq!(m["checkpoint_step"], 6);
 
     let gif = tmp.path().join("orbit.gif");
-    let o = cairn(&[
-        &"nerf",
-        &"orbit",
-        &"--checkpoint",
-        &out.join("checkpoint.bin"),
-        &"--out",
-        &gif,
-        &"--frames",
-        &"2",
-        &"--size",
-        &"16",
-    ]);
+    let o = orbit(&out, &gif, "2", "16");
     assert!(o.status.success(), "{}", text(&o));
     assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF8"));
 }
@@ -116,18 +121,7 @@ fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
     let cfg = std::fs::read_to_string(out.join("config.json")).unwrap();
     assert!(cfg.contains("\"model\": \"hash\""), "{cfg}");
     let gif = tmp.path().join("orbit.gif");
-    let o = cairn(&[
-        &"nerf",
-        &"orbit",
-        &"--checkpoint",
-        &out.join("checkpoint.bin"),
-        &"--out",
-        &gif,
-        &"--frames",
-        &"1",
-        &"--size",
-        &"8",
-    ]);
+    let o = orbit(&out, &gif, "1", "8");
     assert!(o.status.success(), "{}", text(&o));
 }
 
