@@ -200,11 +200,7 @@ fn area_weights(n_in: usize, n_out: usize, s: f64) -> Vec<Vec<(usize, f32)>> {
 /// Reads `path` as a grey f32 image in [0, 1]: colour is converted with Rec. 709 luma weights, 16-bit
 /// samples keep their precision. Errors name the file.
 pub fn load_gray(path: &Path) -> Result<GrayImage, FeaturesError> {
-    let bytes = std::fs::read(path).map_err(|source| FeaturesError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    decode_gray(&bytes, path)
+    Ok(gray_of(&load_image(path)?))
 }
 
 /// Decodes image bytes (format guessed from the content); `path` only labels errors.
