@@ -121,13 +121,7 @@ pub fn evaluate(
         .count();
 
     let gt_centers: Vec<Vector3<f64>> = truth.iter().map(|g| g.cam_from_world.center()).collect();
-    let mean = gt_centers.iter().sum::<Vector3<f64>>() / gt_centers.len() as f64;
-    let scene_size = (gt_centers
-        .iter()
-        .map(|c| (c - mean).norm_squared())
-        .sum::<f64>()
-        / gt_centers.len() as f64)
-        .sqrt();
+    let scene_size = cairn_core::sim3::rms_spread(&gt_centers);
 
     let (est, tru): (Vec<Rigid3>, Vec<Rigid3>) = pairs
         .iter()
