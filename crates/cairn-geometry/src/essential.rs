@@ -13,7 +13,7 @@ use crate::fundamental::{epipolar_row, sampson_error_sq};
 use crate::linalg::{
     gt, matrix_from_rows9, null_space9, sorted_svd3, unit_frobenius, with_singular_values,
 };
-use crate::lm::{Normal9, Problem, RefineOptions, minimize, sampson_gradient};
+use crate::lm::{Normal9, Problem, RefineOptions, minimize};
 use crate::ransac::{Estimator, final_loss};
 use crate::triangulation::{depth, triangulate_two_view};
 use nalgebra::SVector;
@@ -594,12 +594,8 @@ impl Problem<5> for EssentialProblem<'_> {
         let e = m.matrix();
         let f = self.px_per_unit;
         let mut normal = Normal9::new(self.loss);
-        let valid = normal.add_all(self.indices, |i| {
-            let (r, mut g) = sampson_gradient(&e, &self.x1[i], &self.x2[i], 1.0, 1.0)?;
-            for v in &mut g {
-                *v *= f;
-            }
-            Some(([g], [r * f]))
+        let valid = normal.add_sampson(&e, self.indices, (1.0, 1.0, f), |i| {
+            (self.x1[i], self.x2[i])
         });
         if !valid {
             return None;

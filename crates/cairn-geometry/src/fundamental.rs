@@ -16,7 +16,7 @@ use crate::poly::solve_cubic;
 /// Relative pivot below which a minimal sample's design matrix is rank deficient (degenerate).
 const MINIMAL_PIVOT_TOL: f64 = 1e-10;
 use crate::absolute::Loss;
-use crate::lm::{Normal9, Problem, RefineOptions, jacobian_columns, minimize, sampson_gradient};
+use crate::lm::{Normal9, Problem, RefineOptions, jacobian_columns, minimize};
 use crate::ransac::{Estimator, final_loss};
 use nalgebra::{SMatrix, SVector};
 
@@ -432,15 +432,8 @@ impl Problem<7> for FundamentalProblem<'_> {
     fn linearize(&self, m: &RankTwo) -> Option<(SMatrix<f64, 7, 7>, SVector<f64, 7>, f64)> {
         let f = m.matrix();
         let mut normal = Normal9::new(self.loss);
-        let valid = normal.add_all(self.data.indices, |i| {
-            let (r, g) = sampson_gradient(
-                &f,
-                &self.data.x1.get(i),
-                &self.data.x2.get(i),
-                self.a1,
-                self.a2,
-            )?;
-            Some(([g], [r]))
+        let valid = normal.add_sampson(&f, self.data.indices, (self.a1, self.a2, 1.0), |i| {
+            (self.data.x1.get(i), self.data.x2.get(i))
         });
         if !valid {
             return None;

@@ -10,6 +10,8 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use nalgebra::{Matrix3, Vector2};
+
 use crate::absolute::Loss;
 use crate::linalg::{Matrix9, Vector9};
 
@@ -111,6 +113,151 @@ impl Normal9 {
         }
     }
 
+    /// Adds the Sampson residuals `scale · e / √d` of the data `indices` under the model `m` (see
+    /// [`sampson_gradient`] for `e`, `d`, `a1`, `a2`; `points(i)` gives datum `i`'s two points), with their
+    /// gradients, under the loss; returns false for an invalid or non-finite datum. The same sums as
+    /// [`Normal9::add_all`] with [`sampson_gradient`], computed [`LANES`] data at a time in
+    /// structure-of-arrays form (each quantity an array over the lanes), so that the arithmetic runs on
+    /// vector registers; the rank-one updates go to per-lane accumulators, summed over the lanes once at
+    /// the end. Compiled three times, for AVX-512 (one register per quantity), for AVX2 and for the
+    /// baseline, the processor's features choosing at run time: on the benchmark's F at 0 % outliers
+    /// (600 matches, five linearisations) the AVX-512 build made the whole RANSAC call about a third
+    /// faster than one datum at a time.
+    pub(crate) fn add_sampson(
+        &mut self,
+        m: &Matrix3<f64>,
+        indices: &[usize],
+        (a1, a2, scale): (f64, f64, f64),
+        points: impl Fn(usize) -> (Vector2<f64>, Vector2<f64>),
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the processor supports AVX-512F, AVX2 and FMA (checked just above).
+            return unsafe { self.add_sampson_avx512(m, indices, (a1, a2, scale), points) };
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the processor supports AVX2 and FMA (checked just above).
+            return unsafe { self.add_sampson_avx2(m, indices, (a1, a2, scale), points) };
+        }
+        self.add_sampson_lanes(m, indices, (a1, a2, scale), points)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    fn add_sampson_avx512(
+        &mut self,
+        m: &Matrix3<f64>,
+        indices: &[usize],
+        params: (f64, f64, f64),
+        points: impl Fn(usize) -> (Vector2<f64>, Vector2<f64>),
+    ) -> bool {
+        self.add_sampson_lanes(m, indices, params, points)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn add_sampson_avx2(
+        &mut self,
+        m: &Matrix3<f64>,
+        indices: &[usize],
+        params: (f64, f64, f64),
+        points: impl Fn(usize) -> (Vector2<f64>, Vector2<f64>),
+    ) -> bool {
+        self.add_sampson_lanes(m, indices, params, points)
+    }
+
+    // Indexed loops over parallel lane arrays: the form that the compiler turns into vector instructions.
+    #[allow(clippy::needless_range_loop)]
+    #[inline(always)]
+    fn add_sampson_lanes(
+        &mut self,
+        m: &Matrix3<f64>,
+        indices: &[usize],
+        (a1, a2, scale): (f64, f64, f64),
+        points: impl Fn(usize) -> (Vector2<f64>, Vector2<f64>),
+    ) -> bool {
+        type L = [f64; LANES];
+        let f: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]));
+        // Per-lane accumulators of the upper triangle (pair `p` of `PAIRS`), of `Σ w g r`, and of the cost.
+        let mut acc_a = [[0.0; LANES]; 45];
+        let mut acc_b = [[0.0; LANES]; 9];
+        let mut lanes_cost = LaneCost::new(self.cost.loss);
+        for chunk in indices.chunks(LANES) {
+            let (mut x1x, mut x1y, mut x2x, mut x2y) =
+                ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+            // A short last chunk repeats its first datum in the unused lanes, with zero weight.
+            let mut used = [0.0; LANES];
+            for k in 0..LANES {
+                let (p1, p2) = points(chunk[if k < chunk.len() { k } else { 0 }]);
+                (x1x[k], x1y[k], x2x[k], x2y[k]) = (p1.x, p1.y, p2.x, p2.y);
+                used[k] = if k < chunk.len() { 1.0 } else { 0.0 };
+            }
+            let lane = |g: &dyn Fn(usize) -> f64| -> L { std::array::from_fn(g) };
+            let ux = lane(&|k| f[0][0] * x1x[k] + f[0][1] * x1y[k] + f[0][2]);
+            let uy = lane(&|k| f[1][0] * x1x[k] + f[1][1] * x1y[k] + f[1][2]);
+            let uz = lane(&|k| f[2][0] * x1x[k] + f[2][1] * x1y[k] + f[2][2]);
+            let vx = lane(&|k| f[0][0] * x2x[k] + f[1][0] * x2y[k] + f[2][0]);
+            let vy = lane(&|k| f[0][1] * x2x[k] + f[1][1] * x2y[k] + f[2][1]);
+            let mut ok = true;
+            let mut r = [0.0; LANES];
+            let mut g = [[0.0; LANES]; 9];
+            let mut r2 = [0.0; LANES];
+            for k in 0..LANES {
+                let e = x2x[k] * ux[k] + x2y[k] * uy[k] + uz[k];
+                let d = a2 * (ux[k] * ux[k] + uy[k] * uy[k]) + a1 * (vx[k] * vx[k] + vy[k] * vy[k]);
+                ok &= d > 1e-300;
+                let inv = scale / d.sqrt();
+                r[k] = e * inv;
+                r2[k] = r[k] * r[k];
+                let c = e / d;
+                // ∂r/∂M_ij = (q_i x1_j - cv_j x2_i) / √d with q = x2 - c a2 (u₀, u₁, 0), cv = c a1 (v₀, v₁, 0).
+                let q = [x2x[k] - c * a2 * ux[k], x2y[k] - c * a2 * uy[k], 1.0];
+                let cv = [c * a1 * vx[k], c * a1 * vy[k], 0.0];
+                let p1 = [x1x[k], x1y[k], 1.0];
+                let p2 = [x2x[k], x2y[k], 1.0];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        g[3 * i + j][k] = (q[i] * p1[j] - cv[j] * p2[i]) * inv;
+                    }
+                }
+            }
+            if !ok || !r2.iter().all(|v| v.is_finite()) {
+                return false;
+            }
+            let (w, wh) = lanes_cost.add(&r2, &used);
+            for row in 0..9 {
+                for k in 0..LANES {
+                    acc_b[row][k] += g[row][k] * (w[k] * r[k]);
+                }
+            }
+            let mut p = 0;
+            for row in 0..9 {
+                let wg: L = std::array::from_fn(|k| wh[k] * g[row][k]);
+                for col in row..9 {
+                    for k in 0..LANES {
+                        acc_a[p][k] += wg[k] * g[col][k];
+                    }
+                    p += 1;
+                }
+            }
+        }
+        let mut p = 0;
+        for row in 0..9 {
+            self.b[row] += acc_b[row].iter().sum::<f64>();
+            for col in row..9 {
+                self.a[row][col] += acc_a[p].iter().sum::<f64>();
+                p += 1;
+            }
+        }
+        self.cost.sum += lanes_cost.total_logs();
+        true
+    }
+
     /// The robust cost of the data added so far.
     pub(crate) fn cost(&self) -> f64 {
         self.cost.total()
@@ -194,6 +341,73 @@ impl RobustCost {
     }
 }
 
+/// The lanes of [`Normal9::add_sampson`]: eight doubles, one AVX-512 register or two AVX2 ones.
+const LANES: usize = 8;
+
+/// The robust cost of [`Normal9::add_sampson`]'s lanes, with each datum's weights: the same as
+/// [`RobustCost`] (for Cauchy a running product per lane), so that `total_logs` is what `RobustCost::sum`
+/// would have gathered.
+struct LaneCost {
+    loss: Loss,
+    sum: [f64; LANES],
+    product: [f64; LANES],
+}
+
+impl LaneCost {
+    fn new(loss: Loss) -> Self {
+        Self {
+            loss,
+            sum: [0.0; LANES],
+            product: [1.0; LANES],
+        }
+    }
+
+    /// Adds the squared residuals `r2` of the lanes where `used` is 1 (0 elsewhere: weight 0); returns the
+    /// gradient weights `ρ'` and the Hessian weights `max(ρ' + 2 ρ'' r², ρ'/10)` (see [`Normal9::add_all`]).
+    #[inline(always)]
+    fn add(&mut self, r2: &[f64; LANES], used: &[f64; LANES]) -> ([f64; LANES], [f64; LANES]) {
+        let mut w = [0.0; LANES];
+        let mut wh = [0.0; LANES];
+        match self.loss {
+            Loss::Cauchy { scale_px } => {
+                let inv_c2 = 1.0 / (scale_px * scale_px);
+                for k in 0..LANES {
+                    let factor = 1.0 + used[k] * r2[k] * inv_c2;
+                    self.product[k] *= factor;
+                    let rho1 = 1.0 / factor;
+                    // ρ'' = -1 / (c² factor²): ρ' + 2 ρ'' r² = ρ' (1 - 2 ρ' r² / c²).
+                    w[k] = used[k] * rho1;
+                    wh[k] = w[k] * (1.0 - 2.0 * rho1 * r2[k] * inv_c2).max(0.1);
+                }
+                if self.product.iter().any(|&p| p > 1e150) {
+                    for k in 0..LANES {
+                        self.sum[k] += self.product[k].ln();
+                        self.product[k] = 1.0;
+                    }
+                }
+            }
+            loss => {
+                for k in 0..LANES {
+                    if used[k] == 0.0 {
+                        continue;
+                    }
+                    let rc = RobustCost::new(loss);
+                    self.sum[k] += loss.rho(r2[k]);
+                    w[k] = loss.weight(r2[k]);
+                    wh[k] = (w[k] + rc.second_derivative(r2[k]) * 2.0 * r2[k]).max(0.1 * w[k]);
+                }
+            }
+        }
+        (w, wh)
+    }
+
+    /// The lanes' sum of `ρ` (for Cauchy: of `ln(1 + r²/c²)`, which [`RobustCost::total`] scales by `c²`).
+    fn total_logs(&self) -> f64 {
+        let logs: f64 = self.product.iter().map(|p| p.ln()).sum();
+        self.sum.iter().sum::<f64>() + logs
+    }
+}
+
 /// A least-squares problem on a manifold, linearised at the current model.
 pub(crate) trait Problem<const N: usize> {
     type Model: Clone;
@@ -272,8 +486,8 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
 /// The row-major gradient of the Sampson residual `r = e / √d` with respect to the nine entries of `M`,
 /// for `e = x2ᵀ M x1`, `d = a2 ((M x1)₀² + (M x1)₁²) + a1 ((Mᵀ x2)₀² + (Mᵀ x2)₁²)` (homogeneous `x1`, `x2`;
 /// `a1`, `a2` the squared scales that turn normalised coordinates back into pixels). Returns `(r, g)`, or
-/// `None` when `d` vanishes.
-#[inline]
+/// `None` when `d` vanishes. The reference of the batched [`Normal9::add_sampson`] (tested against it).
+#[cfg(test)]
 pub(crate) fn sampson_gradient(
     m: &nalgebra::Matrix3<f64>,
     x1: &nalgebra::Vector2<f64>,
@@ -386,6 +600,61 @@ pub(crate) fn test_matches(n: usize, noise: f64) -> TestMatches {
 mod tests {
     use super::*;
     use nalgebra::{Matrix3, Vector2};
+
+    /// The batched Sampson normal equations equal those of one datum at a time ([`Normal9::add_all`] with
+    /// [`sampson_gradient`]), for every loss, a short last chunk, unequal scales, and an invalid datum.
+    #[test]
+    fn add_sampson_matches_add_all() {
+        let m = Matrix3::new(0.1, -0.4, 0.3, 0.7, 0.2, -0.5, -0.3, 0.6, 0.05);
+        let (_, _, x1, x2) = test_matches(21, 0.05);
+        let (a1, a2, scale) = (2.5, 0.7, 3.0);
+        let losses = [
+            Loss::Trivial,
+            Loss::Huber { scale_px: 0.3 },
+            Loss::Cauchy { scale_px: 0.3 },
+        ];
+        for loss in losses {
+            for n in [1, 8, 13, 21] {
+                let indices: Vec<usize> = (0..n).rev().collect();
+                let mut batched = Normal9::new(loss);
+                assert!(batched.add_sampson(&m, &indices, (a1, a2, scale), |i| (x1[i], x2[i])));
+                // The baseline build too, which this processor's dispatch may not choose.
+                let mut plain = Normal9::new(loss);
+                assert!(plain.add_sampson_lanes(&m, &indices, (a1, a2, scale), |i| (x1[i], x2[i])));
+                let mut reference = Normal9::new(loss);
+                assert!(reference.add_all(&indices, |i| {
+                    let (r, g) = sampson_gradient(&m, &x1[i], &x2[i], a1, a2)?;
+                    Some(([g.map(|v| v * scale)], [r * scale]))
+                }));
+                let close = |a: f64, b: f64, what: &str| {
+                    assert!(
+                        (a - b).abs() <= 1e-10 * (1.0 + a.abs().max(b.abs())),
+                        "{loss:?} n={n} {what}: {a} vs {b}"
+                    );
+                };
+                for normal in [&batched, &plain] {
+                    close(normal.cost(), reference.cost(), "cost");
+                    for r in 0..9 {
+                        close(normal.b[r], reference.b[r], "b");
+                        for c in 0..9 {
+                            close(normal.a[r][c], reference.a[r][c], "a");
+                        }
+                    }
+                }
+            }
+        }
+        // A model under which a datum's Sampson denominator vanishes: both report it invalid.
+        let zero = Matrix3::zeros();
+        let indices = [0, 1, 2];
+        assert!(
+            !Normal9::new(Loss::Trivial)
+                .add_sampson(&zero, &indices, (1.0, 1.0, 1.0), |i| { (x1[i], x2[i]) })
+        );
+        assert!(!Normal9::new(Loss::Trivial).add_all(&indices, |i| {
+            let (r, g) = sampson_gradient(&zero, &x1[i], &x2[i], 1.0, 1.0)?;
+            Some(([g], [r]))
+        }));
+    }
 
     #[test]
     fn sampson_gradient_matches_central_differences() {
