@@ -31,6 +31,11 @@ pub struct NerfConfig {
     pub n_coarse: usize,
     /// Importance samples per ray added for the fine pass (0: coarse only).
     pub n_fine: usize,
+    /// One field for both passes (mip-NeRF's choice) instead of the paper's separate coarse and fine
+    /// fields: the fine pass reuses the coarse samples' outputs and evaluates only the importance
+    /// samples, so a ray costs `n_coarse + n_fine` evaluations instead of `2 n_coarse + n_fine`, and the
+    /// coarse pass, trained by both losses, places the importance samples with the fine field's detail.
+    pub shared_field: bool,
     pub near: f32,
     pub far: f32,
     /// Half-size of the scene box rays are clipped to, when known.
@@ -54,6 +59,7 @@ impl Default for NerfConfig {
             hash: HashFieldConfig::default(),
             n_coarse: 64,
             n_fine: 128,
+            shared_field: false,
             near: 2.0,
             far: 6.0,
             scene_bound: None,
@@ -113,7 +119,8 @@ impl NerfConfig {
     }
 }
 
-/// Coarse and fine fields and their parameters (coarse first, then fine, in one vector).
+/// Coarse and fine fields and their parameters (coarse first, then fine, in one vector; only the coarse
+/// field's with [`NerfConfig::shared_field`], which both passes then evaluate).
 pub struct NerfModel<F: Field> {
     pub config: NerfConfig,
     pub coarse: F,
@@ -147,11 +154,18 @@ impl NerfModel<HashField> {
 
 impl<F: Field> NerfModel<F> {
     pub fn new(config: NerfConfig, coarse: F, fine: F) -> Self {
-        let mut params = vec![0.0; coarse.num_params() + fine.num_params()];
-        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let nc = coarse.num_params();
+        let nf = if config.shared_field {
+            0
+        } else {
+            fine.num_params()
+        };
+        let mut params = vec![0.0; nc + nf];
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         coarse.init_params(&mut params[..nc], &mut rng);
-        fine.init_params(&mut params[nc..], &mut rng);
+        if nf > 0 {
+            fine.init_params(&mut params[nc..], &mut rng);
+        }
         Self {
             config,
             coarse,
@@ -164,17 +178,22 @@ impl<F: Field> NerfModel<F> {
         self.params.len()
     }
 
+    /// The coarse and the fine pass's parameters (the same slice for a shared field).
     fn split(&self) -> (&[f32], &[f32]) {
-        self.params.split_at(self.coarse.num_params())
+        if self.config.shared_field {
+            (&self.params, &self.params)
+        } else {
+            self.params.split_at(self.coarse.num_params())
+        }
     }
 
     /// Samples evaluated per ray (coarse plus fine pass).
     pub fn samples_per_ray(&self) -> usize {
         let c = &self.config;
-        if c.n_fine > 0 {
-            2 * c.n_coarse + c.n_fine
-        } else {
-            c.n_coarse
+        match (c.n_fine, c.shared_field) {
+            (0, _) => c.n_coarse,
+            (nf, true) => c.n_coarse + nf,
+            (nf, false) => 2 * c.n_coarse + nf,
         }
     }
 }
@@ -184,7 +203,13 @@ pub struct Worker<F: Field> {
     cws: F::Workspace,
     fws: F::Workspace,
     pass_c: Pass,
+    /// The fine pass's merged samples (coarse and importance, sorted along each ray).
     pass_f: Pass,
+    /// A shared field's importance samples alone (the only new evaluations of its fine pass).
+    pass_i: Pass,
+    /// Per merged sample of a shared field: its coarse index `j < n_coarse` in the ray, or
+    /// `n_coarse + k` for importance sample `k`.
+    src: Vec<u32>,
     t_imp: Vec<f32>,
     cdf: Vec<f32>,
     pub grads: Vec<f32>,
@@ -304,6 +329,75 @@ impl Pass {
     }
 }
 
+/// Where merged sample `k` of a ray came from (see [`Worker::src`]): the pass, and the sample's index in
+/// that pass's column-major buffers (`ray` of `r` rays).
+#[inline]
+fn merged_origin(src: u32, ray: usize, nc: usize, nf: usize) -> (bool, usize) {
+    let o = src as usize;
+    if o < nc {
+        (true, ray * nc + o)
+    } else {
+        (false, ray * nf + o - nc)
+    }
+}
+
+/// Fills the fine pass's densities and colours (merged order) from the coarse and importance passes.
+fn gather_merged(
+    coarse: &Pass,
+    imp: &Pass,
+    src: &[u32],
+    merged: &mut Pass,
+    r: usize,
+    nc: usize,
+    nf: usize,
+) {
+    let s = nc + nf;
+    let (n_c, n_i, n_m) = (r * nc, r * nf, r * s);
+    for ray in 0..r {
+        for k in 0..s {
+            let (from_c, i) = merged_origin(src[ray * s + k], ray, nc, nf);
+            let (p, n) = if from_c { (coarse, n_c) } else { (imp, n_i) };
+            let m = ray * s + k;
+            merged.sigma[m] = p.sigma[i];
+            for ch in 0..3 {
+                merged.rgb[ch * n_m + m] = p.rgb[ch * n + i];
+            }
+        }
+    }
+}
+
+/// Sends the fine pass's gradients (merged order) back to the samples they came from: added to the
+/// coarse pass's own (its samples feed both renders), written to the importance pass's.
+fn scatter_merged(
+    merged: &Pass,
+    src: &[u32],
+    coarse: &mut Pass,
+    imp: &mut Pass,
+    r: usize,
+    nc: usize,
+    nf: usize,
+) {
+    let s = nc + nf;
+    let (n_c, n_i, n_m) = (r * nc, r * nf, r * s);
+    for ray in 0..r {
+        for k in 0..s {
+            let (from_c, i) = merged_origin(src[ray * s + k], ray, nc, nf);
+            let m = ray * s + k;
+            if from_c {
+                coarse.d_sigma[i] += merged.d_sigma[m];
+                for ch in 0..3 {
+                    coarse.d_rgb[ch * n_c + i] += merged.d_rgb[ch * n_m + m];
+                }
+            } else {
+                imp.d_sigma[i] = merged.d_sigma[m];
+                for ch in 0..3 {
+                    imp.d_rgb[ch * n_i + i] = merged.d_rgb[ch * n_m + m];
+                }
+            }
+        }
+    }
+}
+
 /// A borrowed run of rays.
 #[derive(Clone, Copy)]
 pub struct RaySlice<'a> {
@@ -350,6 +444,15 @@ impl<F: Field> Worker<F> {
             fws: model.fine.workspace(r * (c.n_coarse + c.n_fine)),
             pass_c: Pass::new(r, c.n_coarse),
             pass_f: Pass::new(r, c.n_coarse + c.n_fine),
+            pass_i: Pass::new(if c.shared_field { r } else { 0 }, c.n_fine),
+            src: vec![
+                0;
+                if c.shared_field {
+                    r * (c.n_coarse + c.n_fine)
+                } else {
+                    0
+                }
+            ],
             t_imp: vec![0.0; c.n_fine],
             cdf: vec![0.0; c.n_coarse],
             grads: vec![0.0; model.num_params()],
@@ -397,6 +500,7 @@ impl<F: Field> Worker<F> {
         );
         p.render(&rays, r, nc, bg);
         // Fine pass: importance samples from the coarse weights, merged with the coarse samples.
+        let shared = c.shared_field;
         if nf > 0 {
             let s = nc + nf;
             for ray in 0..r {
@@ -408,37 +512,92 @@ impl<F: Field> Worker<F> {
                     &mut self.cdf,
                     rng.as_deref_mut(),
                 );
-                merge_sorted(tc, &self.t_imp, &mut self.pass_f.t[ray * s..(ray + 1) * s]);
+                let src = shared.then(|| &mut self.src[ray * s..(ray + 1) * s]);
+                merge_sorted(
+                    tc,
+                    &self.t_imp,
+                    &mut self.pass_f.t[ray * s..(ray + 1) * s],
+                    src,
+                );
+                if shared {
+                    self.pass_i.t[ray * nf..(ray + 1) * nf].copy_from_slice(&self.t_imp);
+                }
             }
-            let p = &mut self.pass_f;
-            p.fill_points(&rays, r, s);
-            model.fine.forward(
-                pf,
-                &mut self.fws,
-                &p.pos,
-                &p.dir,
-                r * s,
-                &mut p.sigma,
-                &mut p.rgb,
-            );
-            p.render(&rays, r, s, bg);
+            if shared {
+                let p = &mut self.pass_i;
+                p.fill_points(&rays, r, nf);
+                model.fine.forward(
+                    pf,
+                    &mut self.fws,
+                    &p.pos,
+                    &p.dir,
+                    r * nf,
+                    &mut p.sigma,
+                    &mut p.rgb,
+                );
+                gather_merged(
+                    &self.pass_c,
+                    &self.pass_i,
+                    &self.src,
+                    &mut self.pass_f,
+                    r,
+                    nc,
+                    nf,
+                );
+            } else {
+                let p = &mut self.pass_f;
+                p.fill_points(&rays, r, s);
+                model.fine.forward(
+                    pf,
+                    &mut self.fws,
+                    &p.pos,
+                    &p.dir,
+                    r * s,
+                    &mut p.sigma,
+                    &mut p.rgb,
+                );
+            }
+            self.pass_f.render(&rays, r, s, bg);
         }
         let Some(target) = target else { return };
-        let (gc, gf) = self.grads.split_at_mut(nfc);
+        let s = nc + nf;
         if nf > 0 {
-            let s = nc + nf;
-            let p = &mut self.pass_f;
-            self.sse_fine += p.backward_render(&rays, target, r, s, bg, scale);
-            model
-                .fine
-                .backward(pf, &mut self.fws, r * s, &p.d_sigma, &p.d_rgb, gf);
+            self.sse_fine += self.pass_f.backward_render(&rays, target, r, s, bg, scale);
         }
-        let p = &mut self.pass_c;
-        let sse = p.backward_render(&rays, target, r, nc, bg, scale);
+        let sse = self.pass_c.backward_render(&rays, target, r, nc, bg, scale);
         self.sse_coarse += sse;
         if nf == 0 {
             self.sse_fine += sse;
         }
+        if shared && nf > 0 {
+            scatter_merged(
+                &self.pass_f,
+                &self.src,
+                &mut self.pass_c,
+                &mut self.pass_i,
+                r,
+                nc,
+                nf,
+            );
+            let g = &mut self.grads[..];
+            let p = &self.pass_i;
+            model
+                .fine
+                .backward(pf, &mut self.fws, r * nf, &p.d_sigma, &p.d_rgb, g);
+            let p = &self.pass_c;
+            model
+                .coarse
+                .backward(pc, &mut self.cws, r * nc, &p.d_sigma, &p.d_rgb, g);
+            return;
+        }
+        let (gc, gf) = self.grads.split_at_mut(nfc);
+        if nf > 0 {
+            let p = &self.pass_f;
+            model
+                .fine
+                .backward(pf, &mut self.fws, r * s, &p.d_sigma, &p.d_rgb, gf);
+        }
+        let p = &self.pass_c;
         model
             .coarse
             .backward(pc, &mut self.cws, r * nc, &p.d_sigma, &p.d_rgb, gc);
@@ -626,4 +785,95 @@ impl<F: Field> Engine<F> {
 
 pub fn psnr_from_mse(mse: f64) -> f64 {
     -10.0 * mse.max(1e-12).log10()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A shared field's fine pass reuses the coarse outputs, so its gradient must equal what a two-field
+    /// model whose halves hold the same parameters gives summed over both halves, with the same colours.
+    #[test]
+    fn shared_field_gradient_is_the_sum_of_both_passes() {
+        let two_cfg = NerfConfig {
+            field: VanillaConfig {
+                width: 16,
+                pos_bands: 3,
+                dir_bands: 2,
+                ..VanillaConfig::default()
+            },
+            n_coarse: 8,
+            n_fine: 8,
+            near: 1.0,
+            far: 4.0,
+            chunk_rays: 6,
+            seed: 3,
+            ..NerfConfig::default()
+        };
+        let mut shared = NerfModel::vanilla(NerfConfig {
+            shared_field: true,
+            ..two_cfg.clone()
+        })
+        .unwrap();
+        let mut two = NerfModel::vanilla(two_cfg).unwrap();
+        // f32 products: bf16 would round the coarse samples' summed output gradients differently from
+        // the two fields' separate ones.
+        for f in [
+            &mut shared.coarse,
+            &mut shared.fine,
+            &mut two.coarse,
+            &mut two.fine,
+        ] {
+            f.mlp.backend = crate::gemm::Backend::F32;
+        }
+        let n = shared.num_params();
+        assert_eq!(two.num_params(), 2 * n);
+        assert_eq!(shared.samples_per_ray(), 16);
+        assert_eq!(two.samples_per_ray(), 24);
+        two.params[..n].copy_from_slice(&shared.params);
+        two.params[n..].copy_from_slice(&shared.params);
+
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut rays = Rays::default();
+        let mut target = Vec::new();
+        for _ in 0..6 {
+            let o = [
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                -2.5f32,
+            ];
+            let d = [
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+                1.0f32,
+            ];
+            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            rays.origins.push(o);
+            rays.dirs.push([d[0] / l, d[1] / l, d[2] / l]);
+            rays.near.push(1.0);
+            rays.far.push(4.0);
+            target.push([rng.random(), rng.random(), rng.random()]);
+        }
+        let (mut ws, mut wt) = (Worker::new(&shared), Worker::new(&two));
+        let slice = RaySlice::of(&rays);
+        ws.chunk(&shared, slice, Some(&target), None, 0.25);
+        wt.chunk(&two, slice, Some(&target), None, 0.25);
+        for (a, b) in ws.outputs(&shared, 6).iter().zip(wt.outputs(&two, 6)) {
+            for c in 0..3 {
+                assert!((a.rgb[c] - b.rgb[c]).abs() < 1e-5, "{a:?} vs {b:?}");
+            }
+        }
+        assert!((ws.sse_coarse - wt.sse_coarse).abs() < 1e-6);
+        assert!((ws.sse_fine - wt.sse_fine).abs() < 1e-6);
+        let scale = wt.grads.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+        assert!(scale > 1e-4, "the loss has a gradient");
+        for i in 0..n {
+            let sum = wt.grads[i] + wt.grads[n + i];
+            assert!(
+                (ws.grads[i] - sum).abs() <= 1e-4 * scale,
+                "parameter {i}: {} vs {sum}",
+                ws.grads[i]
+            );
+        }
+    }
 }

@@ -72,16 +72,23 @@ pub fn importance<R: Rng>(
     }
 }
 
-/// Merges two sorted lists into `out` (length `a.len() + b.len()`).
-pub fn merge_sorted(a: &[f32], b: &[f32], out: &mut [f32]) {
+/// Merges two sorted lists into `out` (length `a.len() + b.len()`); with `src`, also records where each
+/// merged value came from: `i` for `a[i]`, `a.len() + j` for `b[j]`.
+pub fn merge_sorted(a: &[f32], b: &[f32], out: &mut [f32], mut src: Option<&mut [u32]>) {
     let (mut i, mut j) = (0, 0);
-    for o in out.iter_mut() {
-        if j >= b.len() || (i < a.len() && a[i] <= b[j]) {
+    for (k, o) in out.iter_mut().enumerate() {
+        let from_a = j >= b.len() || (i < a.len() && a[i] <= b[j]);
+        let origin = if from_a {
             *o = a[i];
             i += 1;
+            i - 1
         } else {
             *o = b[j];
             j += 1;
+            a.len() + j - 1
+        };
+        if let Some(s) = src.as_deref_mut() {
+            s[k] = origin as u32;
         }
     }
 }
@@ -116,8 +123,17 @@ mod tests {
         assert!(a + b >= 126, "{a} + {b} of 128 in the weighted bins");
         assert!((a as f32 / 128.0 - 0.75).abs() < 0.02, "{a}");
         let mut merged = vec![0.0f32; n + 128];
-        merge_sorted(&t, &out, &mut merged);
+        let mut src = vec![0u32; n + 128];
+        merge_sorted(&t, &out, &mut merged, Some(&mut src));
         assert!(merged.windows(2).all(|p| p[0] <= p[1]));
+        // Every value's origin holds that value, and every origin appears once.
+        for (&m, &s) in merged.iter().zip(&src) {
+            let s = s as usize;
+            assert_eq!(m, if s < n { t[s] } else { out[s - n] });
+        }
+        let mut seen = src.clone();
+        seen.sort_unstable();
+        assert!(seen.iter().enumerate().all(|(k, &s)| s as usize == k));
     }
 
     #[test]

@@ -208,3 +208,34 @@ fn procedural_sphere_trains_with_the_hash_grid_field() {
     // The vanilla field reaches about 27 dB in these 300 steps.
     assert!(psnr > 28.0, "PSNR {psnr:.2} dB");
 }
+
+#[test]
+fn procedural_sphere_trains_with_one_field_for_both_passes() {
+    let cfg = NerfConfig {
+        shared_field: true,
+        ..config()
+    };
+    let Scene {
+        rays,
+        colors,
+        keep,
+        test_rays,
+        test_truth,
+    } = Scene::new(&cfg);
+    let model = NerfModel::vanilla(cfg).unwrap();
+    // 16 + 16 evaluations per ray instead of 16 + 32.
+    assert_eq!(model.samples_per_ray(), 32);
+    let mut engine = Engine::new(model, 2);
+    for _ in 0..300 {
+        engine.train_step(&rays, &colors, Some(&keep));
+    }
+    let img: Vec<f32> = engine
+        .render(&test_rays)
+        .iter()
+        .flat_map(|o| o.rgb)
+        .collect();
+    let psnr = metrics::psnr(&img, &test_truth);
+    eprintln!("shared field: {psnr:.2} dB");
+    // Same threshold as the two-field model in the same 300 steps.
+    assert!(psnr > 24.0, "PSNR {psnr:.2} dB");
+}

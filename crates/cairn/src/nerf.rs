@@ -79,6 +79,10 @@ pub struct TrainArgs {
     n_coarse: usize,
     #[arg(long, default_value_t = 128)]
     n_fine: usize,
+    /// One field for the coarse and the fine pass (mip-NeRF's choice) instead of two: the fine pass
+    /// evaluates only the N_FINE importance samples and reuses the coarse ones.
+    #[arg(long)]
+    shared_field: bool,
     /// Learning rate (default: 5e-4 for vanilla, 1e-2 for hash, as their papers).
     #[arg(long)]
     lr: Option<f32>,
@@ -244,6 +248,7 @@ fn config_from(args: &TrainArgs, data: &PosedImages) -> NerfConfig {
         model: args.model.clone(),
         n_coarse: args.n_coarse,
         n_fine: args.n_fine,
+        shared_field: args.shared_field,
         near: data.near as f32,
         far: data.far as f32,
         scene_bound: data.scene_bound.map(|b| b as f32),
