@@ -294,7 +294,7 @@ pub fn build_octaves(img: &GrayImage, ss: &ScaleSpace) -> Vec<Octave> {
         &mut first,
     );
     recycle_plane(base.data);
-    let mut octaves = Vec::with_capacity(ss.num_octaves);
+    let mut octaves = Vec::with_capacity(ss.num_octaves.min(16));
     for o in 0..ss.num_octaves {
         if first.width < 8 || first.height < 8 {
             break;

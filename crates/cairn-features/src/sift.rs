@@ -1,5 +1,5 @@
-//! SIFT (Lowe 2004) with VLFeat's and COLMAP's choices as defaults: DoG extrema refined to sub-pixel and
-//! sub-level, peak and edge thresholds, up to two dominant orientations, the 4x4x8 descriptor with
+//! SIFT (Lowe 2004) with VLFeat's and COLMAP's choices as defaults (but for a measured edge threshold of
+//! 16, see [`SiftOptions`]): DoG extrema refined to sub-pixel and sub-level, peak and edge thresholds, up to two dominant orientations, the 4x4x8 descriptor with
 //! trilinear weights, clip at 0.2, RootSIFT, uint8 quantisation.
 
 use std::f32::consts::PI;
@@ -27,7 +27,10 @@ pub enum Normalization {
     L1Root,
 }
 
-/// SIFT options; the defaults are COLMAP 4's `SiftExtractionOptions`.
+/// SIFT options; the defaults are COLMAP 4's `SiftExtractionOptions` except two, chosen by measurement
+/// (`bench/features/compare.py`, Oxford affine graf/boat/bikes, img1 -> img2..6): `num_octaves` is
+/// VLFeat's "as many as the image allows" rather than COLMAP's 4, and `edge_threshold` is 16 rather than
+/// Lowe's 10. Each gives more correct matches on every one of the 15 pairs; see their fields.
 #[derive(Debug, Clone)]
 pub struct SiftOptions {
     /// Images whose larger side exceeds this are shrunk first; keypoints are mapped back (COLMAP: 3200).
@@ -39,12 +42,24 @@ pub struct SiftOptions {
     pub max_num_features: usize,
     /// -1 up-samples the image once for the first octave (finds small features); 0 starts at full size.
     pub first_octave: i32,
+    /// Octaves at most; the pyramid stops earlier when an octave's smaller side would fall below 8 px,
+    /// which is VLFeat's default rule (as many octaves as the image allows). Default 8, enough for that
+    /// rule on images up to about 2000 px. COLMAP uses 4, which loses the coarse features that match
+    /// the fine ones of a zoomed-out view (boat 1->6, 0.36x: 97 correct matches with 6 octaves
+    /// against 93 with 4, edge threshold 10) and of blurred ones (bikes 1->6: 283 against 266); the
+    /// extra octaves are small, so they cost little time.
     pub num_octaves: usize,
     /// Levels per octave (3).
     pub octave_resolution: usize,
     /// Minimum |DoG| at the refined extremum, on intensities in [0, 1] (0.02 / 3).
     pub peak_threshold: f32,
-    /// Maximum ratio of principal curvatures (10).
+    /// Maximum ratio of principal curvatures `r`: extrema with `tr(H)^2 / det(H) >= (r + 1)^2 / r` are
+    /// dropped as edge responses. Default 16; Lowe, VLFeat and COLMAP use 10. On the Oxford pairs 10
+    /// drops many elongated blobs and corners of strong texture that match correctly: with 16 rather
+    /// than 10 (both with 6 octaves) graf 1->2 has 1897 correct matches instead of 1480, graf 1->5 9
+    /// instead of 5, boat 1->6 110 instead of 97, and every other pair more as well, for 5-30 % more
+    /// keypoints.
+    /// On templeRing `cairn reconstruct` still registers 47/47 with the same relative-pose accuracy.
     pub edge_threshold: f32,
     /// Orientations kept per keypoint, strongest first (2).
     pub max_num_orientations: usize,
@@ -59,10 +74,10 @@ impl Default for SiftOptions {
             max_image_size: 3200,
             max_num_features: 8192,
             first_octave: -1,
-            num_octaves: 4,
+            num_octaves: 8,
             octave_resolution: 3,
             peak_threshold: 0.02 / 3.0,
-            edge_threshold: 10.0,
+            edge_threshold: 16.0,
             max_num_orientations: 2,
             upright: false,
             normalization: Normalization::L1Root,

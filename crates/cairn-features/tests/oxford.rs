@@ -150,3 +150,48 @@ fn extraction_is_deterministic_and_downscaling_maps_back() {
         .count();
     assert!(near as f64 > 0.5 * s.len() as f64, "{near} of {}", s.len());
 }
+
+/// Correct matches of img1 -> imgN with `opts`, the crate's own matcher (mutual, ratio 0.8).
+fn correct_for(dir: &Path, ext: &str, n: usize, opts: &SiftOptions) -> usize {
+    let f1 = extract_sift_file(&dir.join(format!("img1.{ext}")), opts).unwrap();
+    let fnn = extract_sift_file(&dir.join(format!("img{n}.{ext}")), opts).unwrap();
+    let h = homography(&dir.join(format!("H1to{n}p")));
+    let m = match_descriptors(
+        &DescriptorMatrix::from_u8(&f1.descriptors).unwrap(),
+        &DescriptorMatrix::from_u8(&fnn.descriptors).unwrap(),
+        &MatchOptions::default(),
+    )
+    .unwrap();
+    correct(&f1, &fnn, &h, &m, 3.0)
+}
+
+/// The two defaults that differ from COLMAP's (all octaves the image allows, edge threshold 16) are there
+/// because they find more correct matches: check it on a viewpoint pair and on the strongest zoom.
+#[test]
+fn defaults_find_more_correct_matches_than_colmaps_octaves_and_edge_threshold() {
+    let (Some(graf), Some(boat)) = (
+        cairn_testkit::data::dataset("oxford-affine/graf"),
+        cairn_testkit::data::dataset("oxford-affine/boat"),
+    ) else {
+        return;
+    };
+    let ours = SiftOptions::default();
+    let colmap = SiftOptions {
+        num_octaves: 4,
+        edge_threshold: 10.0,
+        ..SiftOptions::default()
+    };
+    for (dir, ext, n) in [(&graf, "ppm", 2), (&boat, "pgm", 6)] {
+        let (a, b) = (
+            correct_for(dir, ext, n, &ours),
+            correct_for(dir, ext, n, &colmap),
+        );
+        // Measured (numpy matcher of bench/features/compare.py): graf 1->2 1897 against 1464, boat 1->6
+        // 110 against 93.
+        assert!(
+            a as f64 >= 1.05 * b as f64,
+            "{}: img1 -> img{n}: {a} correct with the defaults, {b} with COLMAP's",
+            dir.display()
+        );
+    }
+}
