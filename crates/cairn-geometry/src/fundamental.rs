@@ -16,7 +16,7 @@ use crate::poly::solve_cubic;
 /// Relative pivot below which a minimal sample's design matrix is rank deficient (degenerate).
 const MINIMAL_PIVOT_TOL: f64 = 1e-10;
 use crate::absolute::Loss;
-use crate::lm::{Normal9, Problem, RefineOptions, jacobian_columns, minimize};
+use crate::lm::{Normal9, Problem, RefineOptions, jacobian_columns, minimize, sampson_gradient};
 use crate::ransac::{Estimator, final_loss};
 use nalgebra::{SMatrix, SVector};
 
@@ -327,7 +327,100 @@ impl Estimator for FundamentalEstimator<'_> {
         model: &Matrix3<f64>,
         max_error_px: f64,
     ) -> Option<Matrix3<f64>> {
-        self.refine_with(inliers, model, final_loss(max_error_px))
+        let mut set = inliers.to_vec();
+        self.add_consistent(inliers, model, max_error_px, &mut set);
+        self.refine_with(&set, model, final_loss(max_error_px))
+    }
+}
+
+/// The matches outside the threshold within this factor of it are the candidates of
+/// [`FundamentalEstimator::add_consistent`]; their number over that band estimates the density of the
+/// outliers' distances near the threshold.
+const CONSISTENT_BAND: f64 = 5.0;
+
+impl FundamentalEstimator<'_> {
+    /// Appends to `set` (the inliers of `model`) the matches just outside the threshold that belong to the
+    /// inliers of MSAC's own optimum, the least-squares fit of its inliers, by two tests:
+    ///
+    /// - *consistency*: with `H = JᵀJ` and `δ = -H⁻¹ Jᵀr` the Gauss-Newton step of the Sampson distances
+    ///   of `inliers` at `model`, a match `i` outside has the residual `rᵢ' = rᵢ + Jᵢ δ` at that fit, and the
+    ///   fit including it moves it to `rᵢ' / (1 + hᵢ)`, `hᵢ = Jᵢ H⁻¹ Jᵢᵀ` its leverage (Sherman-Morrison): it
+    ///   must land within the threshold (the set including it lowers the truncated cost);
+    /// - *likelihood*: at `|rᵢ'|`, the density of the inliers' distances (their number times a half-normal
+    ///   of their RMS distance, widened by `√(1 + hᵢ)`, the spread of a residual predicted for a datum left
+    ///   out of the fit) must exceed that of the outliers (uniform near the threshold, estimated from the
+    ///   other candidates within [`CONSISTENT_BAND`] times the threshold). Consistency alone also took the
+    ///   outliers that a fit bends to (high leverage), and on the benchmark's 30 and 60 % outlier levels
+    ///   every match it added was one.
+    ///
+    /// Without the tests, a true match whose distance the 8-point re-fit left just past the threshold stays
+    /// out of the final fit, although the least-squares fit of the set including it keeps it.
+    fn add_consistent(
+        &self,
+        inliers: &[usize],
+        model: &Matrix3<f64>,
+        max_error_px: f64,
+        set: &mut Vec<usize>,
+    ) -> Option<()> {
+        let n = self.x1.len();
+        let t2 = max_error_px * max_error_px;
+        let band_sq = (CONSISTENT_BAND * max_error_px).powi(2);
+        let mut is_inlier = vec![false; n];
+        for &i in inliers {
+            is_inlier[i] = true;
+        }
+        let candidates: Vec<usize> = (0..n)
+            .filter(|&i| !is_inlier[i])
+            .filter(|&i| {
+                let r2 = self.residual_sq(model, i);
+                r2 > t2 && r2 <= band_sq
+            })
+            .collect();
+        if candidates.is_empty() || inliers.len() <= 8 {
+            return Some(());
+        }
+        let f_hat = self.t2.try_inverse()?.transpose() * model * self.t1.try_inverse()?;
+        let start = rank_two(&f_hat)?;
+        let data = NormalizedData {
+            x1: &NormalizedPoints::Pre(&self.x1n),
+            x2: &NormalizedPoints::Pre(&self.x2n),
+            indices: inliers,
+        };
+        let problem = FundamentalProblem {
+            data: &data,
+            a1: self.t1[(0, 0)] * self.t1[(0, 0)],
+            a2: self.t2[(0, 0)] * self.t2[(0, 0)],
+            loss: Loss::Trivial,
+        };
+        let (h, jtr, cost) = problem.linearize(&start)?;
+        let chol = h.cholesky()?;
+        let step = chol.solve(&(-jtr));
+        let f_model = start.matrix();
+        let g = rank_two_jacobian(&start, &f_model);
+        // The inliers' RMS Sampson distance (7 parameters fitted) and the outliers' density per pixel of
+        // distance, each candidate leaving itself out.
+        let sigma = (cost / (inliers.len() as f64 - 7.0)).sqrt();
+        let outlier_density =
+            (candidates.len() - 1) as f64 / ((CONSISTENT_BAND - 1.0) * max_error_px);
+        for &i in &candidates {
+            let Some((r, gi)) =
+                sampson_gradient(&f_model, &self.x1n[i], &self.x2n[i], problem.a1, problem.a2)
+            else {
+                continue;
+            };
+            let j = g.transpose() * Vector9::from(gi);
+            let predicted = r + j.dot(&step);
+            let leverage = j.dot(&chol.solve(&j));
+            let consistent = predicted.abs() <= max_error_px * (1.0 + leverage);
+            let spread = sigma * (1.0 + leverage).sqrt();
+            let z = predicted / spread;
+            let inlier_density = inliers.len() as f64 * 2.0 * (-0.5 * z * z).exp()
+                / (spread * (2.0 * std::f64::consts::PI).sqrt());
+            if consistent && inlier_density > outlier_density {
+                set.push(i);
+            }
+        }
+        Some(())
     }
 }
 
@@ -438,24 +531,7 @@ impl Problem<7> for FundamentalProblem<'_> {
         if !valid {
             return None;
         }
-        let e = [Vector3::x(), Vector3::y(), Vector3::z()];
-        let skew = |k: usize| cairn_core::rotation::skew(&e[k]);
-        let mut uv = Matrix3::zeros();
-        for i in 0..3 {
-            for j in 0..3 {
-                uv[(i, j)] = m.u[(i, 1)] * m.v[(j, 1)];
-            }
-        }
-        let g = jacobian_columns(&[
-            skew(0) * f,
-            skew(1) * f,
-            skew(2) * f,
-            -f * skew(0),
-            -f * skew(1),
-            -f * skew(2),
-            uv,
-        ]);
-        let (jtj, jtr) = normal.project(&g);
+        let (jtj, jtr) = normal.project(&rank_two_jacobian(m, &f));
         Some((jtj, jtr, normal.cost()))
     }
 
@@ -468,16 +544,32 @@ impl Problem<7> for FundamentalProblem<'_> {
     }
 }
 
-/// The refinement of [`refine_fundamental_with`] on normalised data (`T1`, `T2` the normalisations).
-pub(crate) fn refine_normalized(
-    f: &Matrix3<f64>,
-    data: &NormalizedData<'_>,
-    t1: &Matrix3<f64>,
-    t2: &Matrix3<f64>,
-    options: &RefineOptions,
-) -> Option<Matrix3<f64>> {
-    let f_hat = t2.try_inverse()?.transpose() * f * t1.try_inverse()?;
-    let (mut u, s, mut v) = crate::linalg::sorted_svd3(&f_hat)?;
+/// `∂F̂/∂p` (rows: the nine entries, row-major) of the local update of [`FundamentalProblem::retract`] at
+/// `m`, `f` its matrix.
+fn rank_two_jacobian(m: &RankTwo, f: &Matrix3<f64>) -> SMatrix<f64, 9, 7> {
+    let f = *f;
+    let e = [Vector3::x(), Vector3::y(), Vector3::z()];
+    let skew = |k: usize| cairn_core::rotation::skew(&e[k]);
+    let mut uv = Matrix3::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            uv[(i, j)] = m.u[(i, 1)] * m.v[(j, 1)];
+        }
+    }
+    jacobian_columns(&[
+        skew(0) * f,
+        skew(1) * f,
+        skew(2) * f,
+        -f * skew(0),
+        -f * skew(1),
+        -f * skew(2),
+        uv,
+    ])
+}
+
+/// `F̂ = U diag(1, s, 0) Vᵀ` of a normalised `F̂` (rank 2 or near it), with `U`, `V` rotations.
+fn rank_two(f_hat: &Matrix3<f64>) -> Option<RankTwo> {
+    let (mut u, s, mut v) = crate::linalg::sorted_svd3(f_hat)?;
     if !crate::linalg::gt(s[0], 0.0) {
         return None;
     }
@@ -488,16 +580,28 @@ pub(crate) fn refine_normalized(
     if v.determinant() < 0.0 {
         v = -v;
     }
+    Some(RankTwo {
+        u,
+        v,
+        s: s[1] / s[0],
+    })
+}
+
+/// The refinement of [`refine_fundamental_with`] on normalised data (`T1`, `T2` the normalisations).
+pub(crate) fn refine_normalized(
+    f: &Matrix3<f64>,
+    data: &NormalizedData<'_>,
+    t1: &Matrix3<f64>,
+    t2: &Matrix3<f64>,
+    options: &RefineOptions,
+) -> Option<Matrix3<f64>> {
+    let f_hat = t2.try_inverse()?.transpose() * f * t1.try_inverse()?;
+    let start = rank_two(&f_hat)?;
     let problem = FundamentalProblem {
         data,
         a1: t1[(0, 0)] * t1[(0, 0)],
         a2: t2[(0, 0)] * t2[(0, 0)],
         loss: options.loss,
-    };
-    let start = RankTwo {
-        u,
-        v,
-        s: s[1] / s[0],
     };
     let (m, _) = minimize(&problem, start, options.max_iterations)?;
     unit_frobenius(t2.transpose() * m.matrix() * t1)

@@ -418,11 +418,18 @@ pub(crate) trait Problem<const N: usize> {
     fn retract(&self, model: &Self::Model, step: &SVector<f64, N>) -> Self::Model;
 }
 
+/// The relative decrease of the cost below which [`minimize`] has converged. 1e-6 stopped the robust F and
+/// E fits where the Hessian approximation (Gauss-Newton, the Cauchy curvature floored) converges linearly,
+/// a few hundredths of a standard error short of the optimum: 1e-5 to 1e-4 degrees on the benchmark, where
+/// PoseLib, converged further, tied Cairn's F at 0 % outliers on 46 of 50 problems and ended closer on 3
+/// (one of them the median of 10). At 1e-8 all 50 tie; one or two more passes per fit.
+const TOL: f64 = 1e-8;
+
 /// Minimises the problem's robust cost from `m0` by Levenberg-Marquardt (Marquardt 1963) with the damping
 /// relative to the diagonal of `JᵀWJ`. Each candidate step is linearised at once (one pass over the data per
 /// accepted step; a rejected step costs one pass too). Stops when the relative decrease of the cost falls
-/// below 1e-6, when no damping gives a decrease, or after `max_iterations`. Returns the best model and its
-/// cost, `None` when even `m0` is invalid.
+/// below [`TOL`], when no damping gives a decrease, or after `max_iterations`. Returns the best model and
+/// its cost, `None` when even `m0` is invalid.
 pub(crate) fn minimize<P: Problem<N>, const N: usize>(
     problem: &P,
     m0: P::Model,
@@ -454,7 +461,7 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
             // predicted below the tolerance is the last one: taken when it lowers the cost, and the fit has
             // converged either way (no more damped retries, each of which would cost a pass).
             let predicted = -(2.0 * step.dot(&jtr) + (jtj * step).dot(&step));
-            let last = predicted < 1e-6 * cost;
+            let last = predicted < TOL * cost;
             let candidate = problem.retract(&model, &step);
             if let Some((j, r, c)) = problem.linearize(&candidate)
                 && c < cost
@@ -464,9 +471,8 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
                 (jtj, jtr, cost) = (j, r, c);
                 mu = (mu * 0.1).max(1e-12);
                 improved = true;
-                // A relative gain of 1e-6 is far below the noise (on hundreds of data it moves the
-                // model by a few hundredths of its standard error): the fit has converged.
-                if last || relative_gain < 1e-6 {
+                // A relative gain below the tolerance: the fit has converged.
+                if last || relative_gain < TOL {
                     return Some((model, cost));
                 }
                 break;
@@ -487,7 +493,6 @@ pub(crate) fn minimize<P: Problem<N>, const N: usize>(
 /// for `e = x2ᵀ M x1`, `d = a2 ((M x1)₀² + (M x1)₁²) + a1 ((Mᵀ x2)₀² + (Mᵀ x2)₁²)` (homogeneous `x1`, `x2`;
 /// `a1`, `a2` the squared scales that turn normalised coordinates back into pixels). Returns `(r, g)`, or
 /// `None` when `d` vanishes. The reference of the batched [`Normal9::add_sampson`] (tested against it).
-#[cfg(test)]
 pub(crate) fn sampson_gradient(
     m: &nalgebra::Matrix3<f64>,
     x1: &nalgebra::Vector2<f64>,
