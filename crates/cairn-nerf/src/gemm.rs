@@ -569,10 +569,15 @@ pub fn product_k(
     if scratch.b.len() < nb_total * kc_tiles * TILE {
         scratch.b.resize(nb_total * kc_tiles * TILE, 0);
     }
-    if scratch.c.len() < mp * np {
-        scratch.c.resize(mp * np, 0.0);
+    // Whole tiles: accumulate straight into `dst` (its tiles are loaded, summed into and stored back);
+    // otherwise into a zeroed padded scratch added to `dst` at the end.
+    let direct = m.is_multiple_of(16) && n.is_multiple_of(16);
+    if !direct {
+        if scratch.c.len() < mp * np {
+            scratch.c.resize(mp * np, 0.0);
+        }
+        scratch.c[..mp * np].fill(0.0);
     }
-    scratch.c[..mp * np].fill(0.0);
     scratch.lanes.clear();
     scratch.lanes.resize(mp, [0.0; 16]);
     for (si, (a, b)) in segs.iter().enumerate() {
@@ -604,8 +609,13 @@ pub fn product_k(
                     // Tiles of this chunk are `kc_tiles` apart per row/column block, `kt` of them used.
                     let a = &scratch.a[mb * kc_tiles * TILE..(mb + mr) * kc_tiles * TILE];
                     let b = &scratch.b[nb * kc_tiles * TILE..(nb + nr) * kc_tiles * TILE];
-                    let c = &mut scratch.c[mb * 16 * np + nb * 16..];
-                    guard.block_strided(a, b, kc_tiles, kt, mr, nr, c, np, true);
+                    if direct {
+                        let c = &mut dst[mb * 16 * ldc + nb * 16..];
+                        guard.block_strided(a, b, kc_tiles, kt, mr, nr, c, ldc, true);
+                    } else {
+                        let c = &mut scratch.c[mb * 16 * np + nb * 16..];
+                        guard.block_strided(a, b, kc_tiles, kt, mr, nr, c, np, true);
+                    }
                 }
             }
             drop(guard);
@@ -616,6 +626,9 @@ pub fn product_k(
         for (r, lanes) in r[..m].iter_mut().zip(&scratch.lanes) {
             *r += lanes.iter().sum::<f32>();
         }
+    }
+    if direct {
+        return;
     }
     for i in 0..m {
         let src = &scratch.c[i * np..i * np + n];

@@ -132,6 +132,12 @@ pub struct RenderArgs {
     /// Only the frames whose image exists.
     #[arg(long)]
     with_images_only: bool,
+    /// Stratified and importance samples per ray (default: the training ones). More samples integrate
+    /// the trained field more finely.
+    #[arg(long)]
+    n_coarse: Option<usize>,
+    #[arg(long)]
+    n_fine: Option<usize>,
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -563,7 +569,9 @@ fn engine_from<F: Field>(
 }
 
 fn render(args: RenderArgs) -> Result<()> {
-    let ck = read_checkpoint(&args.checkpoint)?;
+    let mut ck = read_checkpoint(&args.checkpoint)?;
+    ck.config.n_coarse = args.n_coarse.unwrap_or(ck.config.n_coarse);
+    ck.config.n_fine = args.n_fine.unwrap_or(ck.config.n_fine);
     match ck.config.model.as_str() {
         "hash" => render_model(args, ck, NerfModel::hash),
         _ => render_model(args, ck, NerfModel::vanilla),
