@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::encoding::FrequencyEncoding;
+use crate::fastmath::{sigmoid, softplus};
 use crate::mlp::{Act, LayerSpec, Mlp, MlpWorkspace, Src};
 
 /// A differentiable radiance field with its parameters kept outside (a flat `&[f32]`).
@@ -145,16 +146,6 @@ impl VanillaField {
             rgb_layer,
         }
     }
-}
-
-#[inline]
-fn softplus(x: f32) -> f32 {
-    if x > 15.0 { x } else { x.exp().ln_1p() }
-}
-
-#[inline]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 impl Field for VanillaField {

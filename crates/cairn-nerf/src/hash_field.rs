@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::NerfError;
+use crate::fastmath::{self, sigmoid};
 use crate::field::Field;
 use crate::gemm::Backend;
 use crate::hash_grid::{HashGrid, HashGridConfig};
@@ -93,15 +94,10 @@ pub struct HashFieldWorkspace {
     sigma: Vec<f32>,
 }
 
-#[inline]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
 /// `exp` with its argument capped, so that one large raw value cannot overflow the renderer.
 #[inline]
 fn trunc_exp(x: f32) -> f32 {
-    x.min(15.0).exp()
+    fastmath::exp(x.min(15.0))
 }
 
 impl Field for HashField {

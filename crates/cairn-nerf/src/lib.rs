@@ -6,7 +6,7 @@
 //! column-major `f32` batches, products on faer's f32 GEMM or, where the CPU has AMX, on [`gemm`]'s bf16
 //! tiles with f32 accumulation), [`field`] (the [`Field`] trait and the vanilla
 //! field with the course's and the paper's presets), [`sampler`] (stratified and hierarchical),
-//! [`render`] (volume rendering and its gradient), [`adam`] (the optimiser, its state apart from the
+//! [`render`] (volume rendering and its gradient), [`fastmath`] (vectorisable `exp`, `sigmoid`, `softplus`), [`adam`] (the optimiser, its state apart from the
 //! parameters), [`model`] (coarse + fine model and the [`Engine`]: one worker per core, one batch share
 //! each), [`checkpoint`] and [`metrics`].
 //!
@@ -17,6 +17,7 @@ pub mod adam;
 pub mod checkpoint;
 pub mod encoding;
 mod error;
+pub mod fastmath;
 pub mod field;
 pub mod gemm;
 pub mod hash_field;

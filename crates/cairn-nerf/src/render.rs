@@ -39,7 +39,7 @@ pub fn render_ray(
             far - t[i]
         }
         .max(0.0);
-        let next = trans * (-sigma[i] * delta).exp();
+        let next = trans * crate::fastmath::exp(-sigma[i] * delta);
         let w = trans - next;
         weights[i] = w;
         for c in 0..3 {
