@@ -1,5 +1,6 @@
-//! SIFT (Lowe 2004) with VLFeat's and COLMAP's choices as defaults (but for a measured edge threshold of
-//! 16, see [`SiftOptions`]): DoG extrema refined to sub-pixel and sub-level, peak and edge thresholds, up to two dominant orientations, the 4x4x8 descriptor with
+//! SIFT (Lowe 2004) with VLFeat's and COLMAP's choices as defaults (but for a measured edge threshold
+//! of 16 and VLFeat's octave count, see [`SiftOptions`]): DoG extrema refined to sub-pixel and
+//! sub-level, peak and edge thresholds, up to two dominant orientations, the 4x4x8 descriptor with
 //! trilinear weights, clip at 0.2, RootSIFT, uint8 quantisation.
 
 use std::f32::consts::PI;
@@ -43,11 +44,11 @@ pub struct SiftOptions {
     /// -1 up-samples the image once for the first octave (finds small features); 0 starts at full size.
     pub first_octave: i32,
     /// Octaves at most; the pyramid stops earlier when an octave's smaller side would fall below 8 px,
-    /// which is VLFeat's default rule (as many octaves as the image allows). Default 8, enough for that
-    /// rule on images up to about 2000 px. COLMAP uses 4, which loses the coarse features that match
-    /// the fine ones of a zoomed-out view (boat 1->6, 0.36x: 97 correct matches with 6 octaves
-    /// against 93 with 4, edge threshold 10) and of blurred ones (bikes 1->6: 283 against 266); the
-    /// extra octaves are small, so they cost little time.
+    /// which is VLFeat's default rule (as many octaves as the image allows). Default 8, all that rule
+    /// gives (`floor(log2(smaller side)) - first_octave - 3`) up to a smaller side of 2047 px. COLMAP
+    /// uses 4, which loses the coarse features that match the fine ones of a zoomed-out view (boat
+    /// 1->6, 0.36x: 97 correct matches with 6 octaves against 93 with 4, edge threshold 10) and of
+    /// blurred ones (bikes 1->6: 283 against 266); the extra octaves are small, so they cost little.
     pub num_octaves: usize,
     /// Levels per octave (3).
     pub octave_resolution: usize,
