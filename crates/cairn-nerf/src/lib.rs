@@ -37,5 +37,5 @@ pub use field::{Field, MlpPreset, VanillaConfig, VanillaField};
 pub use hash_field::{HashField, HashFieldConfig};
 pub use hash_grid::{HashGrid, HashGridConfig};
 pub use model::{Engine, NerfConfig, NerfModel, StepStats};
-pub use rays::{Rays, camera_rays, look_at};
+pub use rays::{PixelRays, RaySource, Rays, StoredRays, TrainRay, camera_rays, look_at};
 pub use render::RayOutput;

@@ -10,7 +10,7 @@ use crate::NerfError;
 use crate::adam::{AdamConfig, AdamState};
 use crate::field::{Field, VanillaConfig, VanillaField};
 use crate::hash_field::{HashField, HashFieldConfig};
-use crate::rays::Rays;
+use crate::rays::{RaySource, Rays, StoredRays};
 use crate::render::{RayOutput, render_ray, render_ray_backward};
 use crate::sampler::{importance, merge_sorted, stratified};
 
@@ -662,6 +662,11 @@ impl<F: Field> Engine<F> {
         colors: &[[f32; 3]],
         pool: Option<&[u32]>,
     ) -> StepStats {
+        self.train_step_from(&StoredRays { rays, colors }, pool)
+    }
+
+    /// [`Engine::train_step`] on the rays of any [`RaySource`] (all with `near < far`).
+    pub fn train_step_from<S: RaySource>(&mut self, source: &S, pool: Option<&[u32]>) -> StepStats {
         let cfg = &self.model.config;
         let b = cfg.batch_rays;
         let step = self.adam.step;
@@ -675,13 +680,14 @@ impl<F: Field> Engine<F> {
         for _ in 0..b {
             let i = match pool {
                 Some(p) => p[rng.random_range(0..p.len())] as usize,
-                None => rng.random_range(0..rays.len()),
+                None => rng.random_range(0..source.len()),
             };
-            self.batch.origins.push(rays.origins[i]);
-            self.batch.dirs.push(rays.dirs[i]);
-            self.batch.near.push(rays.near[i]);
-            self.batch.far.push(rays.far[i]);
-            self.batch_target.push(colors[i]);
+            let ray = source.ray(i);
+            self.batch.origins.push(ray.origin);
+            self.batch.dirs.push(ray.dir);
+            self.batch.near.push(ray.near);
+            self.batch.far.push(ray.far);
+            self.batch_target.push(ray.color);
         }
         let scale = 1.0 / (3.0 * b as f32);
         let nw = self.workers.len();

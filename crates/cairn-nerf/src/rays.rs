@@ -80,6 +80,167 @@ pub fn camera_rays(
     }
 }
 
+/// One training ray and the colour its pixel saw.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrainRay {
+    pub origin: [f32; 3],
+    pub dir: [f32; 3],
+    pub near: f32,
+    pub far: f32,
+    pub color: [f32; 3],
+}
+
+/// Where a trainer draws its rays from: `len()` rays crossing the scene (`near < far`), by index.
+pub trait RaySource: Sync {
+    fn len(&self) -> usize;
+    fn ray(&self, i: usize) -> TrainRay;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Precomputed rays with their colours.
+pub struct StoredRays<'a> {
+    pub rays: &'a Rays,
+    pub colors: &'a [[f32; 3]],
+}
+
+impl RaySource for StoredRays<'_> {
+    fn len(&self) -> usize {
+        self.rays.len()
+    }
+
+    fn ray(&self, i: usize) -> TrainRay {
+        TrainRay {
+            origin: self.rays.origins[i],
+            dir: self.rays.dirs[i],
+            near: self.rays.near[i],
+            far: self.rays.far[i],
+            color: self.colors[i],
+        }
+    }
+}
+
+/// The pixels of posed images whose rays cross the scene, each ray made when it is drawn: memory is the
+/// images and one index per pixel, not eight floats per ray (800 × 800 Blender scenes hold 64 M rays).
+pub struct PixelRays {
+    views: Vec<PixelView>,
+    /// `starts[v]`: the index of view `v`'s first kept pixel; `starts[views]` the total.
+    starts: Vec<usize>,
+    near: f32,
+    far: f32,
+    bound: Option<f32>,
+}
+
+struct PixelView {
+    camera: Camera,
+    world_from_cam: Matrix3<f64>,
+    origin: [f32; 3],
+    rgb: Vec<f32>,
+    /// Row-major pixel indices whose ray crosses the scene.
+    pixels: Vec<u32>,
+    /// Whether each kept pixel is in the central half of the image (NeRF's `precrop`).
+    central: Vec<bool>,
+}
+
+impl PixelRays {
+    /// `views`: camera, pose and row-major RGB (`width × height × 3`) of each image.
+    pub fn new(
+        views: Vec<(Camera, Rigid3, Vec<f32>)>,
+        near: f32,
+        far: f32,
+        bound: Option<f32>,
+    ) -> Self {
+        let mut out = Self {
+            views: Vec::with_capacity(views.len()),
+            starts: vec![0],
+            near,
+            far,
+            bound,
+        };
+        for (camera, cam_from_world, rgb) in views {
+            let c = cam_from_world.center();
+            let mut view = PixelView {
+                world_from_cam: cam_from_world
+                    .inverse()
+                    .rotation
+                    .to_rotation_matrix()
+                    .into_inner(),
+                origin: [c.x as f32, c.y as f32, c.z as f32],
+                camera,
+                rgb,
+                pixels: Vec::new(),
+                central: Vec::new(),
+            };
+            let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+            for p in 0..w * h {
+                if let Some((_, n, f)) = out.pixel_ray(&view, p)
+                    && n < f
+                {
+                    let (x, y) = (p % w, p / w);
+                    view.pixels.push(p as u32);
+                    view.central
+                        .push(x >= w / 4 && x < w - w / 4 && y >= h / 4 && y < h - h / 4);
+                }
+            }
+            out.starts
+                .push(out.starts.last().unwrap() + view.pixels.len());
+            out.views.push(view);
+        }
+        out
+    }
+
+    /// Direction and clipped interval of pixel `p` of `view`; `None` where the camera cannot unproject.
+    fn pixel_ray(&self, view: &PixelView, p: usize) -> Option<([f32; 3], f32, f32)> {
+        let w = view.camera.width as usize;
+        let px = Vector2::new((p % w) as f64 + 0.5, (p / w) as f64 + 0.5);
+        let uv = view.camera.cam_from_img(&px)?;
+        let d = view.world_from_cam * Vector3::new(uv.x, uv.y, 1.0).normalize();
+        let d = [d.x as f32, d.y as f32, d.z as f32];
+        let (n, f) = match self.bound {
+            Some(b) => clip_to_box(view.origin, d, self.near, self.far, b),
+            None => (self.near, self.far),
+        };
+        Some((d, n, f))
+    }
+
+    /// The indices of the rays in the central half of their image.
+    pub fn central(&self) -> Vec<u32> {
+        let mut out = Vec::new();
+        for (v, view) in self.views.iter().enumerate() {
+            for (k, &c) in view.central.iter().enumerate() {
+                if c {
+                    out.push((self.starts[v] + k) as u32);
+                }
+            }
+        }
+        out
+    }
+}
+
+impl RaySource for PixelRays {
+    fn len(&self) -> usize {
+        *self.starts.last().unwrap()
+    }
+
+    fn ray(&self, i: usize) -> TrainRay {
+        // The view whose range holds i: the last start ≤ i.
+        let v = self.starts.partition_point(|&s| s <= i) - 1;
+        let view = &self.views[v];
+        let p = view.pixels[i - self.starts[v]] as usize;
+        let (dir, near, far) = self
+            .pixel_ray(view, p)
+            .expect("kept pixels unproject (checked in new)");
+        TrainRay {
+            origin: view.origin,
+            dir,
+            near,
+            far,
+            color: [view.rgb[3 * p], view.rgb[3 * p + 1], view.rgb[3 * p + 2]],
+        }
+    }
+}
+
 /// `cam_from_world` of a camera at `center` looking at `target`, with `up` pointing up in the image.
 /// `None` when the viewing direction is parallel to `up`.
 pub fn look_at(center: &Vector3<f64>, target: &Vector3<f64>, up: &Vector3<f64>) -> Option<Rigid3> {
@@ -158,5 +319,88 @@ mod tests {
         assert!((n - 2.5).abs() < 1e-6 && (f - 5.5).abs() < 1e-6);
         let (n, f) = clip_to_box([0.0, -4.0, 3.0], [0.0, 1.0, 0.0], 1.0, 6.0, 1.5);
         assert!(n >= f, "misses the box");
+    }
+
+    /// Rays made on demand are the precomputed ones of the pixels that cross the box, with their colours.
+    #[test]
+    fn pixel_rays_equal_camera_rays_of_the_kept_pixels() {
+        let cam = Camera::new(
+            CameraId(1),
+            CameraModel::SimpleRadial,
+            9,
+            7,
+            vec![6.0, 4.5, 3.5, 0.05],
+        )
+        .unwrap();
+        let poses = [
+            look_at(
+                &Vector3::new(0.0, -3.0, 1.0),
+                &Vector3::zeros(),
+                &Vector3::z(),
+            )
+            .unwrap(),
+            look_at(
+                &Vector3::new(2.5, 1.0, 0.5),
+                &Vector3::new(0.5, 0.0, 0.0),
+                &Vector3::z(),
+            )
+            .unwrap(),
+        ];
+        let rgb: Vec<Vec<f32>> = (0..2)
+            .map(|v| (0..9 * 7 * 3).map(|i| (i + v * 1000) as f32).collect())
+            .collect();
+        let views = poses
+            .iter()
+            .zip(&rgb)
+            .map(|(p, c)| (cam.clone(), *p, c.clone()))
+            .collect();
+        let source = PixelRays::new(views, 0.5, 6.0, Some(1.0));
+        let mut want = Vec::new();
+        for (v, pose) in poses.iter().enumerate() {
+            let mut rays = Rays::default();
+            camera_rays(&cam, pose, 0.5, 6.0, Some(1.0), &mut rays);
+            for p in 0..rays.len() {
+                if rays.near[p] < rays.far[p] {
+                    want.push((
+                        rays.origins[p],
+                        rays.dirs[p],
+                        rays.near[p],
+                        rays.far[p],
+                        v,
+                        p,
+                    ));
+                }
+            }
+        }
+        assert!(
+            want.len() > 20 && want.len() < 2 * 63,
+            "some pixels miss the box"
+        );
+        assert_eq!(source.len(), want.len());
+        for (i, &(o, d, n, f, v, p)) in want.iter().enumerate() {
+            let r = source.ray(i);
+            assert_eq!(r.origin, o);
+            for (a, b) in r.dir.iter().zip(d) {
+                assert!((a - b).abs() < 1e-6, "ray {i}");
+            }
+            assert!(
+                (r.near - n).abs() < 1e-5 && (r.far - f).abs() < 1e-5,
+                "ray {i}"
+            );
+            assert_eq!(
+                r.color,
+                [rgb[v][3 * p], rgb[v][3 * p + 1], rgb[v][3 * p + 2]]
+            );
+        }
+        let central = source.central();
+        assert!(!central.is_empty() && central.len() < want.len());
+        for &i in &central {
+            let (_, _, _, _, _, p) = want[i as usize];
+            let (x, y) = (p % 9, p / 9);
+            assert!(
+                (2..7).contains(&x) && (1..6).contains(&y),
+                "pixel {p} is central"
+            );
+        }
     }
 }

@@ -15,8 +15,8 @@ use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
 use cairn_io::nerf_data::{self, ImagePolicy, LoadOptions, PosedImage, PosedImages};
 use cairn_io::write_atomic;
 use cairn_nerf::{
-    Checkpoint, Engine, Field, MlpPreset, NerfConfig, NerfError, NerfModel, Rays, camera_rays,
-    look_at, metrics,
+    Checkpoint, Engine, Field, MlpPreset, NerfConfig, NerfError, NerfModel, PixelRays, RaySource,
+    Rays, camera_rays, look_at, metrics,
 };
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -285,19 +285,6 @@ fn config_from(args: &TrainArgs, data: &PosedImages) -> NerfConfig {
 /// Builds a freshly initialised model of the kind `cfg.model` names.
 type Build<F> = fn(NerfConfig) -> Result<NerfModel<F>, NerfError>;
 
-fn image_rays(cfg: &NerfConfig, im: &PosedImage) -> Rays {
-    let mut rays = Rays::default();
-    camera_rays(
-        &im.camera,
-        &im.cam_from_world,
-        cfg.near,
-        cfg.far,
-        cfg.scene_bound,
-        &mut rays,
-    );
-    rays
-}
-
 fn read_checkpoint(path: &Path) -> Result<Checkpoint> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     Checkpoint::from_bytes(&bytes).with_context(|| format!("{}", path.display()))
@@ -384,34 +371,21 @@ fn train_model<F: Field>(
     }
     let cfg_json = serde_json::to_string_pretty(&cfg)?;
     std::fs::write(args.out.join("config.json"), cfg_json)?;
-    // All training rays that cross the scene, with their colours.
-    let mut rays = Rays::default();
-    let mut colors = Vec::new();
-    let mut central: Vec<u32> = Vec::new();
-    for im in &data.images {
-        let r = image_rays(&cfg, im);
-        let rgb = im.rgb.as_deref().context("training image without pixels")?;
-        let (w, h) = (im.camera.width as usize, im.camera.height as usize);
-        for i in 0..r.len() {
-            if r.near[i] < r.far[i] {
-                let (x, y) = (i % w, i / w);
-                if x >= w / 4 && x < w - w / 4 && y >= h / 4 && y < h - h / 4 {
-                    central.push(rays.len() as u32);
-                }
-                rays.origins.push(r.origins[i]);
-                rays.dirs.push(r.dirs[i]);
-                rays.near.push(r.near[i]);
-                rays.far.push(r.far[i]);
-                colors.push([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]);
-            }
-        }
+    // The training pixels whose rays cross the scene; each ray is made when a batch draws it.
+    let n_images = data.images.len();
+    let mut views = Vec::with_capacity(n_images);
+    for im in data.images {
+        let rgb = im.rgb.context("training image without pixels")?;
+        views.push((im.camera, im.cam_from_world, rgb));
     }
+    let rays = PixelRays::new(views, cfg.near, cfg.far, cfg.scene_bound);
+    let central = rays.central();
     if rays.is_empty() {
         bail!("no training ray crosses the scene");
     }
     eprintln!(
         "{} training images, {} rays, {} parameters, {} samples per ray, {} threads; loaded in {:.1} s",
-        data.images.len(),
+        n_images,
         rays.len(),
         engine.model.num_params(),
         engine.model.samples_per_ray(),
@@ -462,7 +436,7 @@ fn train_model<F: Field>(
         }
         let pool =
             (engine.step() < args.precrop_steps && !central.is_empty()).then_some(&central[..]);
-        let st = engine.train_step(&rays, &colors, pool);
+        let st = engine.train_step_from(&rays, pool);
         let step = engine.step();
         ema_loss = if ema_loss.is_nan() {
             st.loss
