@@ -64,6 +64,14 @@ pub struct ReconstructArgs {
     /// SIFT features kept per image.
     #[arg(long, default_value_t = 8192)]
     pub max_num_features: usize,
+    /// SIFT edge threshold. COLMAP's 10 here, not `cairn features`' 16: more keypoints find more
+    /// correct matches, but exhaustive matching costs grow with their square, and with 10 the models
+    /// already beat COLMAP's (BENCHMARKS.md); 16 makes Herz-Jesu about 25 % slower for AUC@1 +0.1.
+    #[arg(long, default_value_t = 10.0)]
+    pub edge_threshold: f32,
+    /// SIFT octaves (COLMAP's 4 here; `cairn features` takes as many as the image allows, up to 8).
+    #[arg(long, default_value_t = 4)]
+    pub num_octaves: usize,
     /// The most models built from images that fall apart in disconnected groups.
     #[arg(long, default_value_t = 10)]
     pub max_models: usize,
@@ -149,6 +157,8 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
     let sift = SiftOptions {
         max_image_size: args.max_image_size,
         max_num_features: args.max_num_features,
+        edge_threshold: args.edge_threshold,
+        num_octaves: args.num_octaves,
         ..SiftOptions::default()
     };
     let cams = CameraOptions {
