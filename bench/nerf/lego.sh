@@ -8,7 +8,8 @@
 # Environment: CAIRN_DATA (dataset root, default ../shared/data), EVAL_EVERY (render every N-th test view
 # for intermediate snapshots; the final one is always rendered on all 25), MODEL (vanilla or hash),
 # CARGO_TARGET_DIR (where the binary is built; default ROOT/target), LR_DECAY_STEPS (vanilla: the steps over
-# which the learning rate falls tenfold), CAIRN_NERF_GEMM=f32 (the f32 products instead of bf16 AMX).
+# which the learning rate falls tenfold), LR, BATCH_RAYS and SHARED (vanilla: 1 for one field in both passes,
+# 0 for two), CAIRN_NERF_GEMM=f32 (the f32 products instead of bf16 AMX).
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 DATA=${CAIRN_DATA:-$ROOT/../shared/data}/nerf-synthetic-lego
@@ -22,8 +23,10 @@ if [ "$MODEL" = hash ]; then
   # Instant-NGP's learning rate (the CLI's default for hash), decaying slowly over the short budget.
   FIELD_ARGS=(--model hash --batch-rays 1024 --lr-decay-steps 20000)
 else
-  # With the AMX products a 30-minute run makes ~2-3x the steps of the f32 one: decay over that many.
-  FIELD_ARGS=(--model vanilla --batch-rays 512 --lr 5e-4 --lr-decay-steps "${LR_DECAY_STEPS:-4000}")
+  # One field for both passes (SHARED=0: the paper's two) and a larger step than the paper's 5e-4,
+  # falling tenfold over about the steps a 30-minute run makes here (BENCHMARKS.md: 700-step comparisons).
+  FIELD_ARGS=(--model vanilla --batch-rays "${BATCH_RAYS:-512}" --lr "${LR:-2e-3}" --lr-decay-steps "${LR_DECAY_STEPS:-8000}")
+  [ "${SHARED:-1}" = 1 ] && FIELD_ARGS+=(--shared-field)
 fi
 [ -x "$BIN" ] || CARGO_BUILD_JOBS=${CARGO_BUILD_JOBS:-1} cargo build --release -p cairn --manifest-path "$ROOT/Cargo.toml"
 
