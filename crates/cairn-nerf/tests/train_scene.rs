@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
 use cairn_nerf::{
-    Engine, HashFieldConfig, HashGridConfig, NerfConfig, NerfModel, Rays, VanillaConfig,
+    Engine, Field, HashFieldConfig, HashGridConfig, NerfConfig, NerfModel, Rays, VanillaConfig,
     camera_rays, look_at, metrics,
 };
 
@@ -114,6 +114,12 @@ impl Scene {
     }
 }
 
+/// PSNR of the engine's render of the held-out view against its exact image.
+fn held_out_psnr<F: Field>(engine: &mut Engine<F>, rays: &Rays, truth: &[f32]) -> f64 {
+    let img: Vec<f32> = engine.render(rays).iter().flat_map(|o| o.rgb).collect();
+    metrics::psnr(&img, truth)
+}
+
 #[test]
 fn procedural_sphere_trains_to_psnr_threshold() {
     let cfg = config();
@@ -137,12 +143,7 @@ fn procedural_sphere_trains_to_psnr_threshold() {
     for _ in 0..300 {
         engine.train_step(&rays, &colors, Some(&keep));
     }
-    let img: Vec<f32> = engine
-        .render(&test_rays)
-        .iter()
-        .flat_map(|o| o.rgb)
-        .collect();
-    let psnr = metrics::psnr(&img, &test_truth);
+    let psnr = held_out_psnr(&mut engine, &test_rays, &test_truth);
     eprintln!(
         "constant image {floor:.2} dB, trained {psnr:.2} dB after {:.1} s",
         t0.elapsed().as_secs_f64()
@@ -195,12 +196,7 @@ fn procedural_sphere_trains_with_the_hash_grid_field() {
     for _ in 0..300 {
         engine.train_step(&rays, &colors, Some(&keep));
     }
-    let img: Vec<f32> = engine
-        .render(&test_rays)
-        .iter()
-        .flat_map(|o| o.rgb)
-        .collect();
-    let psnr = metrics::psnr(&img, &test_truth);
+    let psnr = held_out_psnr(&mut engine, &test_rays, &test_truth);
     eprintln!(
         "hash grid: {psnr:.2} dB after {:.1} s",
         t0.elapsed().as_secs_f64()
@@ -229,12 +225,7 @@ fn procedural_sphere_trains_with_one_field_for_both_passes() {
     for _ in 0..300 {
         engine.train_step(&rays, &colors, Some(&keep));
     }
-    let img: Vec<f32> = engine
-        .render(&test_rays)
-        .iter()
-        .flat_map(|o| o.rgb)
-        .collect();
-    let psnr = metrics::psnr(&img, &test_truth);
+    let psnr = held_out_psnr(&mut engine, &test_rays, &test_truth);
     eprintln!("shared field: {psnr:.2} dB");
     // Same threshold as the two-field model in the same 300 steps.
     assert!(psnr > 24.0, "PSNR {psnr:.2} dB");
