@@ -8,8 +8,8 @@
 # Environment: CAIRN_DATA (dataset root, default ../shared/data), EVAL_EVERY (render every N-th test view
 # for intermediate snapshots; the final one is always rendered on all 25), MODEL (vanilla or hash),
 # CARGO_TARGET_DIR (where the binary is built; default ROOT/target), LR_DECAY_STEPS (vanilla: the steps over
-# which the learning rate falls tenfold), LR, BATCH_RAYS and SHARED (vanilla: 1 for one field in both passes,
-# 0 for two), CAIRN_NERF_GEMM=f32 (the f32 products instead of bf16 AMX).
+# which the learning rate falls tenfold), LR and BATCH_RAYS (vanilla), SHARED (1: one field
+# in both passes, 0: two; default 1 for vanilla, 0 for hash), CAIRN_NERF_GEMM=f32 (the f32 products instead of bf16 AMX).
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 DATA=${CAIRN_DATA:-$ROOT/../shared/data}/nerf-synthetic-lego
@@ -21,7 +21,9 @@ BIN=${CAIRN_BIN:-${CARGO_TARGET_DIR:-$ROOT/target}/release/cairn}
 MODEL=${MODEL:-vanilla}
 if [ "$MODEL" = hash ]; then
   # Instant-NGP's learning rate (the CLI's default for hash), decaying slowly over the short budget.
+  # Two fields: one shared by both passes trained worse here (BENCHMARKS.md), so SHARED defaults to 0.
   FIELD_ARGS=(--model hash --batch-rays 1024 --lr-decay-steps 20000)
+  [ "${SHARED:-0}" = 1 ] && FIELD_ARGS+=(--shared-field)
 else
   # One field for both passes (SHARED=0: the paper's two) and a larger step than the paper's 5e-4,
   # falling tenfold over about the steps a 30-minute run makes here (BENCHMARKS.md: 700-step comparisons).
