@@ -153,7 +153,8 @@ impl Checkpoint {
         })
     }
 
-    /// Checks that this checkpoint is for the model that `expected` describes (same field and samples).
+    /// Checks that this checkpoint is for the model that `expected` describes (same field, samples and
+    /// sharing of the field between the passes).
     pub fn check_compatible(
         &self,
         expected: &NerfConfig,
@@ -177,6 +178,23 @@ impl Checkpoint {
                     expected.field,
                     expected.n_coarse,
                     expected.n_fine
+                ),
+            });
+        }
+        if c.shared_field != expected.shared_field {
+            let kind = |shared: bool| {
+                if shared {
+                    "one field for both passes (--shared-field)"
+                } else {
+                    "separate coarse and fine fields"
+                }
+            };
+            return Err(NerfError::Checkpoint {
+                what: "config",
+                message: format!(
+                    "checkpoint is for {}, not {}",
+                    kind(c.shared_field),
+                    kind(expected.shared_field)
                 ),
             });
         }

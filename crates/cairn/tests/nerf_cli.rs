@@ -125,6 +125,70 @@ fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
     assert!(o.status.success(), "{}", text(&o));
 }
 
+/// `--shared-field`: one field's parameters, 8 + 8 evaluations per ray; a resumed run must say it again,
+/// and rendering may use more samples than training.
+#[test]
+fn one_field_for_both_passes_trains_resumes_and_renders_with_more_samples() {
+    let Some(lego) = dataset("nerf-synthetic-lego") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let (shared, two) = (tmp.path().join("shared"), tmp.path().join("two"));
+    let o = train(&lego, &shared, "vanilla", "2", &["--shared-field"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("16 samples per ray"), "{}", text(&o));
+    let o = train(&lego, &two, "vanilla", "2", &[]);
+    assert!(text(&o).contains("24 samples per ray"), "{}", text(&o));
+    let size = |d: &Path| std::fs::metadata(d.join("checkpoint.bin")).unwrap().len();
+    // Parameters, Adam's two moments: half of the two-field checkpoint, give or take the header.
+    assert!(
+        size(&shared) * 2 < size(&two) + 4096,
+        "{} vs {}",
+        size(&shared),
+        size(&two)
+    );
+
+    // A resumed run is the same command again: without the flag it is refused, naming the difference.
+    let o = train(&lego, &shared, "vanilla", "4", &["--resume"]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("one field for both passes"),
+        "{}",
+        text(&o)
+    );
+    let o = train(
+        &lego,
+        &shared,
+        "vanilla",
+        "4",
+        &["--resume", "--shared-field"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("step 4"), "{}", text(&o));
+    assert!(text(&o).contains("16 samples per ray"), "{}", text(&o));
+    let cfg = std::fs::read_to_string(shared.join("config.json")).unwrap();
+    assert!(cfg.contains("\"shared_field\": true"), "{cfg}");
+
+    let renders = tmp.path().join("renders");
+    let o = cairn(&[
+        &"nerf",
+        &"render",
+        &"--checkpoint",
+        &shared.join("checkpoint.bin"),
+        &"--cameras",
+        &lego.join("transforms_test.json"),
+        &"--with-images-only",
+        &"--n-coarse",
+        &"16",
+        &"--n-fine",
+        &"32",
+        &"--out",
+        &renders,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(renders.join("metrics.json").is_file());
+}
+
 #[test]
 fn bad_input_is_a_message_not_a_panic() {
     let tmp = tempfile::tempdir().unwrap();
