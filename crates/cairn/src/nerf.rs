@@ -122,8 +122,16 @@ pub struct RenderArgs {
     #[arg(long)]
     checkpoint: PathBuf,
     /// A Blender-style transforms file.
+    #[arg(long, required_unless_present = "data", conflicts_with = "data")]
+    cameras: Option<PathBuf>,
+    /// Instead of `--cameras`: the held-out images of an LLFF or COLMAP dataset, every
+    /// `--holdout-every`-th as `nerf train` holds them out (a Blender scene's are in its transforms files).
     #[arg(long)]
-    cameras: PathBuf,
+    data: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    format: Option<Format>,
+    #[arg(long, default_value_t = 8)]
+    holdout_every: usize,
     #[arg(long)]
     out: PathBuf,
     /// Downscale of the cameras (default: the training one).
@@ -199,19 +207,30 @@ fn detect_format(dir: &Path) -> Result<Format> {
 
 /// Train and validation images.
 fn load(args: &TrainArgs) -> Result<(PosedImages, Vec<PosedImage>)> {
-    let format = match args.format {
-        Some(f) => f,
-        None => detect_format(&args.data)?,
-    };
     let opts = LoadOptions {
         downscale: args.downscale,
         near: args.near,
         far: args.far,
         ..LoadOptions::default()
     };
+    load_split(&args.data, args.format, opts, args.holdout_every)
+}
+
+/// The training images of a dataset and its held-out ones: Blender's val split (its first image with
+/// pixels, else test's), every `holdout_every`-th image of LLFF and COLMAP data.
+fn load_split(
+    data: &Path,
+    format: Option<Format>,
+    opts: LoadOptions,
+    holdout_every: usize,
+) -> Result<(PosedImages, Vec<PosedImage>)> {
+    let format = match format {
+        Some(f) => f,
+        None => detect_format(data)?,
+    };
     Ok(match format {
         Format::Blender => {
-            let train = nerf_data::read_blender(&args.data, "train", &opts)?;
+            let train = nerf_data::read_blender(data, "train", &opts)?;
             let val_opts = LoadOptions {
                 images: ImagePolicy::IfPresent,
                 default_size: None,
@@ -220,7 +239,7 @@ fn load(args: &TrainArgs) -> Result<(PosedImages, Vec<PosedImage>)> {
             // The val split's images may be absent (the shared lego keeps none): fall back to test.
             let mut val: Vec<PosedImage> = ["val", "test"]
                 .iter()
-                .filter_map(|s| nerf_data::read_blender(&args.data, s, &val_opts).ok())
+                .filter_map(|s| nerf_data::read_blender(data, s, &val_opts).ok())
                 .flat_map(|d| d.images)
                 .filter(|im| im.rgb.is_some())
                 .collect();
@@ -229,11 +248,11 @@ fn load(args: &TrainArgs) -> Result<(PosedImages, Vec<PosedImage>)> {
         }
         Format::Llff | Format::Colmap => {
             let mut all = if format == Format::Llff {
-                nerf_data::read_llff(&args.data, &opts)?
+                nerf_data::read_llff(data, &opts)?
             } else {
-                nerf_data::read_colmap(&args.data, &opts)?
+                nerf_data::read_colmap(data, &opts)?
             };
-            let every = args.holdout_every.max(1);
+            let every = holdout_every.max(1);
             let mut val = Vec::new();
             let mut train = Vec::new();
             for (i, im) in all.images.drain(..).enumerate() {
@@ -570,7 +589,32 @@ fn render_model<F: Field>(args: RenderArgs, ck: Checkpoint, build: Build<F>) -> 
         default_size: None,
         ..LoadOptions::default()
     };
-    let mut cams = nerf_data::read_blender_transforms(&args.cameras, &opts)?;
+    let mut cams = match (&args.cameras, &args.data) {
+        (Some(file), _) => nerf_data::read_blender_transforms(file, &opts)?,
+        (None, Some(dir)) => {
+            let format = match args.format {
+                Some(f) => f,
+                None => detect_format(dir)?,
+            };
+            if format == Format::Blender {
+                bail!(
+                    "{}: a Blender scene's held-out views are its transforms_test.json; pass --cameras",
+                    dir.display()
+                );
+            }
+            let (mut all, held_out) = load_split(dir, Some(format), opts, args.holdout_every)?;
+            if held_out.is_empty() {
+                bail!(
+                    "{}: --holdout-every {} holds out no image",
+                    dir.display(),
+                    args.holdout_every
+                );
+            }
+            all.images = held_out;
+            all
+        }
+        (None, None) => bail!("pass --cameras FILE or --data DIR"),
+    };
     if args.with_images_only {
         cams.images.retain(|im| im.rgb.is_some());
     }

@@ -102,6 +102,19 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert!(psnr.is_finite() && psnr > 0.0, "{m}");
     assert!(!m["frames"].as_array().unwrap().is_empty());
     assert_eq!(m["checkpoint_step"], 6);
+    // Held-out views by dataset are for LLFF and COLMAP data; a Blender scene names its transforms file.
+    let o = cairn(&[
+        &"nerf",
+        &"render",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--data",
+        &lego,
+        &"--out",
+        &renders,
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("pass --cameras"), "{}", text(&o));
 
     let gif = tmp.path().join("orbit.gif");
     let o = orbit(&out, &gif, "2", "16");
