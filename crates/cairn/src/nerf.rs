@@ -316,11 +316,15 @@ fn write_checkpoint<F: Field>(path: &Path, engine: &Engine<F>, elapsed_s: f64) -
         adam: engine.adam.clone(),
         elapsed_s,
     };
-    let bytes = ck.to_bytes()?;
+    write_bytes(path, &ck.to_bytes()?)
+}
+
+/// Writes `bytes` to a temporary file beside `path` and renames it into place (never half a file).
+fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| {
-        w.write_all(&bytes).map_err(|e| cairn_io::IoError::Invalid {
+        w.write_all(bytes).map_err(|source| cairn_io::IoError::Io {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source,
         })
     })
     .with_context(|| format!("writing {}", path.display()))
@@ -389,7 +393,7 @@ fn train_model<F: Field>(
         );
     }
     let cfg_json = serde_json::to_string_pretty(&cfg)?;
-    std::fs::write(args.out.join("config.json"), cfg_json)?;
+    write_bytes(&args.out.join("config.json"), cfg_json.as_bytes())?;
     // The training pixels whose rays cross the scene; each ray is made when a batch draws it.
     let n_images = data.images.len();
     let mut views = Vec::with_capacity(n_images);
@@ -649,8 +653,7 @@ fn render_model<F: Field>(args: RenderArgs, ck: Checkpoint, build: Build<F>) -> 
             render_seconds,
         };
         let path = args.out.join("metrics.json");
-        std::fs::write(&path, serde_json::to_string_pretty(&m)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        write_bytes(&path, serde_json::to_string_pretty(&m)?.as_bytes())?;
         println!(
             "{} frames: mean PSNR {:.2} dB, mean SSIM {:.4} ({:.1} s)",
             m.frames.len(),
