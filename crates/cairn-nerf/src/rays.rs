@@ -54,29 +54,58 @@ pub fn camera_rays(
     bound: Option<f32>,
     rays: &mut Rays,
 ) {
-    let world_from_cam = cam_from_world.inverse();
-    let c = cam_from_world.center();
-    let o = [c.x as f32, c.y as f32, c.z as f32];
-    for y in 0..camera.height {
-        for x in 0..camera.width {
-            let px = Vector2::new(x as f64 + 0.5, y as f64 + 0.5);
-            let (d, ok) = match camera.cam_from_img(&px) {
-                Some(uv) => {
-                    let d = world_from_cam.rotation * Vector3::new(uv.x, uv.y, 1.0).normalize();
-                    ([d.x as f32, d.y as f32, d.z as f32], true)
-                }
-                None => ([0.0, 0.0, 1.0], false),
-            };
-            let (n, f) = match (ok, bound) {
-                (false, _) => (0.0, 0.0),
-                (true, Some(b)) => clip_to_box(o, d, near, far, b),
-                (true, None) => (near, far),
-            };
-            rays.origins.push(o);
-            rays.dirs.push(d);
-            rays.near.push(n);
-            rays.far.push(f);
+    let eye = Eye::new(camera, cam_from_world);
+    for p in 0..(camera.width * camera.height) as usize {
+        let (d, n, f) = eye
+            .pixel_ray(p, near, far, bound)
+            .unwrap_or(([0.0, 0.0, 1.0], 0.0, 0.0));
+        rays.origins.push(eye.origin);
+        rays.dirs.push(d);
+        rays.near.push(n);
+        rays.far.push(f);
+    }
+}
+
+/// A camera placed in the world: what the ray of any of its pixels needs.
+struct Eye {
+    camera: Camera,
+    world_from_cam: Matrix3<f64>,
+    origin: [f32; 3],
+}
+
+impl Eye {
+    fn new(camera: &Camera, cam_from_world: &Rigid3) -> Self {
+        let c = cam_from_world.center();
+        Self {
+            camera: camera.clone(),
+            world_from_cam: cam_from_world
+                .inverse()
+                .rotation
+                .to_rotation_matrix()
+                .into_inner(),
+            origin: [c.x as f32, c.y as f32, c.z as f32],
         }
+    }
+
+    /// Direction and interval (clipped to the box `bound`) of the ray through the centre of row-major
+    /// pixel `p`; `None` where the camera model cannot unproject it.
+    fn pixel_ray(
+        &self,
+        p: usize,
+        near: f32,
+        far: f32,
+        bound: Option<f32>,
+    ) -> Option<([f32; 3], f32, f32)> {
+        let w = self.camera.width as usize;
+        let px = Vector2::new((p % w) as f64 + 0.5, (p / w) as f64 + 0.5);
+        let uv = self.camera.cam_from_img(&px)?;
+        let d = self.world_from_cam * Vector3::new(uv.x, uv.y, 1.0).normalize();
+        let d = [d.x as f32, d.y as f32, d.z as f32];
+        let (n, f) = match bound {
+            Some(b) => clip_to_box(self.origin, d, near, far, b),
+            None => (near, far),
+        };
+        Some((d, n, f))
     }
 }
 
@@ -133,14 +162,10 @@ pub struct PixelRays {
 }
 
 struct PixelView {
-    camera: Camera,
-    world_from_cam: Matrix3<f64>,
-    origin: [f32; 3],
+    eye: Eye,
     rgb: Vec<f32>,
     /// Row-major pixel indices whose ray crosses the scene.
     pixels: Vec<u32>,
-    /// Whether each kept pixel is in the central half of the image (NeRF's `precrop`).
-    central: Vec<bool>,
 }
 
 impl PixelRays {
@@ -159,30 +184,15 @@ impl PixelRays {
             bound,
         };
         for (camera, cam_from_world, rgb) in views {
-            let c = cam_from_world.center();
-            let mut view = PixelView {
-                world_from_cam: cam_from_world
-                    .inverse()
-                    .rotation
-                    .to_rotation_matrix()
-                    .into_inner(),
-                origin: [c.x as f32, c.y as f32, c.z as f32],
-                camera,
-                rgb,
-                pixels: Vec::new(),
-                central: Vec::new(),
-            };
-            let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-            for p in 0..w * h {
-                if let Some((_, n, f)) = out.pixel_ray(&view, p)
-                    && n < f
-                {
-                    let (x, y) = (p % w, p / w);
-                    view.pixels.push(p as u32);
-                    view.central
-                        .push(x >= w / 4 && x < w - w / 4 && y >= h / 4 && y < h - h / 4);
-                }
-            }
+            let eye = Eye::new(&camera, &cam_from_world);
+            let pixels = (0..(camera.width * camera.height) as usize)
+                .filter(|&p| {
+                    eye.pixel_ray(p, near, far, bound)
+                        .is_some_and(|(_, n, f)| n < f)
+                })
+                .map(|p| p as u32)
+                .collect();
+            let view = PixelView { eye, rgb, pixels };
             out.starts
                 .push(out.starts.last().unwrap() + view.pixels.len());
             out.views.push(view);
@@ -190,26 +200,17 @@ impl PixelRays {
         out
     }
 
-    /// Direction and clipped interval of pixel `p` of `view`; `None` where the camera cannot unproject.
-    fn pixel_ray(&self, view: &PixelView, p: usize) -> Option<([f32; 3], f32, f32)> {
-        let w = view.camera.width as usize;
-        let px = Vector2::new((p % w) as f64 + 0.5, (p / w) as f64 + 0.5);
-        let uv = view.camera.cam_from_img(&px)?;
-        let d = view.world_from_cam * Vector3::new(uv.x, uv.y, 1.0).normalize();
-        let d = [d.x as f32, d.y as f32, d.z as f32];
-        let (n, f) = match self.bound {
-            Some(b) => clip_to_box(view.origin, d, self.near, self.far, b),
-            None => (self.near, self.far),
-        };
-        Some((d, n, f))
-    }
-
-    /// The indices of the rays in the central half of their image.
+    /// The indices of the rays in the central half of their image (NeRF's `precrop`).
     pub fn central(&self) -> Vec<u32> {
         let mut out = Vec::new();
         for (v, view) in self.views.iter().enumerate() {
-            for (k, &c) in view.central.iter().enumerate() {
-                if c {
+            let (w, h) = (
+                view.eye.camera.width as usize,
+                view.eye.camera.height as usize,
+            );
+            for (k, &p) in view.pixels.iter().enumerate() {
+                let (x, y) = (p as usize % w, p as usize / w);
+                if x >= w / 4 && x < w - w / 4 && y >= h / 4 && y < h - h / 4 {
                     out.push((self.starts[v] + k) as u32);
                 }
             }
@@ -228,11 +229,12 @@ impl RaySource for PixelRays {
         let v = self.starts.partition_point(|&s| s <= i) - 1;
         let view = &self.views[v];
         let p = view.pixels[i - self.starts[v]] as usize;
-        let (dir, near, far) = self
-            .pixel_ray(view, p)
+        let (dir, near, far) = view
+            .eye
+            .pixel_ray(p, self.near, self.far, self.bound)
             .expect("kept pixels unproject (checked in new)");
         TrainRay {
-            origin: view.origin,
+            origin: view.eye.origin,
             dir,
             near,
             far,
