@@ -329,15 +329,23 @@ impl Pass {
     }
 }
 
-/// Where merged sample `k` of a ray came from (see [`Worker::src`]): the pass, and the sample's index in
-/// that pass's column-major buffers (`ray` of `r` rays).
-#[inline]
-fn merged_origin(src: u32, ray: usize, nc: usize, nf: usize) -> (bool, usize) {
-    let o = src as usize;
-    if o < nc {
-        (true, ray * nc + o)
-    } else {
-        (false, ray * nf + o - nc)
+/// Calls `visit(m, from_coarse, i)` for every merged sample `m` of `r` rays (see [`Worker::src`]), with
+/// the pass it came from and its index in that pass's column-major buffers.
+fn for_each_merged(
+    src: &[u32],
+    r: usize,
+    nc: usize,
+    nf: usize,
+    mut visit: impl FnMut(usize, bool, usize),
+) {
+    let s = nc + nf;
+    for (m, &o) in src[..r * s].iter().enumerate() {
+        let (ray, o) = (m / s, o as usize);
+        if o < nc {
+            visit(m, true, ray * nc + o);
+        } else {
+            visit(m, false, ray * nf + o - nc);
+        }
     }
 }
 
@@ -351,19 +359,14 @@ fn gather_merged(
     nc: usize,
     nf: usize,
 ) {
-    let s = nc + nf;
-    let (n_c, n_i, n_m) = (r * nc, r * nf, r * s);
-    for ray in 0..r {
-        for k in 0..s {
-            let (from_c, i) = merged_origin(src[ray * s + k], ray, nc, nf);
-            let (p, n) = if from_c { (coarse, n_c) } else { (imp, n_i) };
-            let m = ray * s + k;
-            merged.sigma[m] = p.sigma[i];
-            for ch in 0..3 {
-                merged.rgb[ch * n_m + m] = p.rgb[ch * n + i];
-            }
+    let (n_c, n_i, n_m) = (r * nc, r * nf, r * (nc + nf));
+    for_each_merged(src, r, nc, nf, |m, from_c, i| {
+        let (p, n) = if from_c { (coarse, n_c) } else { (imp, n_i) };
+        merged.sigma[m] = p.sigma[i];
+        for ch in 0..3 {
+            merged.rgb[ch * n_m + m] = p.rgb[ch * n + i];
         }
-    }
+    });
 }
 
 /// Sends the fine pass's gradients (merged order) back to the samples they came from: added to the
@@ -377,25 +380,20 @@ fn scatter_merged(
     nc: usize,
     nf: usize,
 ) {
-    let s = nc + nf;
-    let (n_c, n_i, n_m) = (r * nc, r * nf, r * s);
-    for ray in 0..r {
-        for k in 0..s {
-            let (from_c, i) = merged_origin(src[ray * s + k], ray, nc, nf);
-            let m = ray * s + k;
-            if from_c {
-                coarse.d_sigma[i] += merged.d_sigma[m];
-                for ch in 0..3 {
-                    coarse.d_rgb[ch * n_c + i] += merged.d_rgb[ch * n_m + m];
-                }
-            } else {
-                imp.d_sigma[i] = merged.d_sigma[m];
-                for ch in 0..3 {
-                    imp.d_rgb[ch * n_i + i] = merged.d_rgb[ch * n_m + m];
-                }
+    let (n_c, n_i, n_m) = (r * nc, r * nf, r * (nc + nf));
+    for_each_merged(src, r, nc, nf, |m, from_c, i| {
+        if from_c {
+            coarse.d_sigma[i] += merged.d_sigma[m];
+            for ch in 0..3 {
+                coarse.d_rgb[ch * n_c + i] += merged.d_rgb[ch * n_m + m];
+            }
+        } else {
+            imp.d_sigma[i] = merged.d_sigma[m];
+            for ch in 0..3 {
+                imp.d_rgb[ch * n_i + i] = merged.d_rgb[ch * n_m + m];
             }
         }
-    }
+    });
 }
 
 /// A borrowed run of rays.
