@@ -8,9 +8,7 @@
 //! parameters. This is exactly `Σ Jᵢᵀ wᵢ Jᵢ` with `Jᵢ = gᵢᵀ G`, at 45 instead of N·9 + N(N+1)/2 multiply-adds
 //! per residual.
 
-use nalgebra::{SMatrix, SVector};
-
-use nalgebra::{Matrix3, Vector2};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector2};
 
 use crate::absolute::Loss;
 use crate::linalg::{Matrix9, Vector9};
@@ -387,11 +385,11 @@ impl LaneCost {
                 }
             }
             loss => {
+                let rc = RobustCost::new(loss);
                 for k in 0..LANES {
                     if used[k] == 0.0 {
                         continue;
                     }
-                    let rc = RobustCost::new(loss);
                     self.sum[k] += loss.rho(r2[k]);
                     w[k] = loss.weight(r2[k]);
                     wh[k] = (w[k] + rc.second_derivative(r2[k]) * 2.0 * r2[k]).max(0.1 * w[k]);

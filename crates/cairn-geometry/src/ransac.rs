@@ -495,8 +495,7 @@ impl<S: Sampler, C: Scoring> Ransac<S, C> {
         let bound = *best_score * (1.0 + FINAL_REFINE_SLACK);
         // Only a set wider than the inliers is refined again: for the inliers themselves (F, E, PnP) a second
         // refinement on the re-collected set gained nothing on the benchmark's 50 problems per cell beyond
-        // noise and, one match more in F, turned Unity Hall pair 1-4 uncalibrated (E/F inliers 191/202, under
-        // the 0.95 ratio).
+        // noise.
         let rounds = if factor > 1.0 { FINAL_REFINE_ROUNDS } else { 1 };
         for _ in 0..rounds {
             let Some(model) = best.as_ref() else { return };
