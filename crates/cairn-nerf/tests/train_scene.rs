@@ -114,40 +114,40 @@ impl Scene {
     }
 }
 
-/// PSNR of the engine's render of the held-out view against its exact image.
-fn held_out_psnr<F: Field>(engine: &mut Engine<F>, rays: &Rays, truth: &[f32]) -> f64 {
-    let img: Vec<f32> = engine.render(rays).iter().flat_map(|o| o.rgb).collect();
-    metrics::psnr(&img, truth)
+impl Scene {
+    /// Trains `engine` for `steps` steps on the training rays, then returns the PSNR of its render of the
+    /// held-out view against the exact image, and the training seconds.
+    fn train_and_score<F: Field>(&self, engine: &mut Engine<F>, steps: usize) -> (f64, f64) {
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            engine.train_step(&self.rays, &self.colors, Some(&self.keep));
+        }
+        let seconds = t0.elapsed().as_secs_f64();
+        let img: Vec<f32> = engine
+            .render(&self.test_rays)
+            .iter()
+            .flat_map(|o| o.rgb)
+            .collect();
+        (metrics::psnr(&img, &self.test_truth), seconds)
+    }
 }
 
 #[test]
 fn procedural_sphere_trains_to_psnr_threshold() {
     let cfg = config();
-    let Scene {
-        rays,
-        colors,
-        keep,
-        test_rays,
-        test_truth,
-    } = Scene::new(&cfg);
+    let scene = Scene::new(&cfg);
+    let truth = &scene.test_truth;
     // The best constant image, the floor any learning must clear.
     let mean: Vec<f32> = (0..3)
-        .map(|c| test_truth.iter().skip(c).step_by(3).sum::<f32>() / (SIZE * SIZE) as f32)
+        .map(|c| truth.iter().skip(c).step_by(3).sum::<f32>() / (SIZE * SIZE) as f32)
         .collect();
-    let constant: Vec<f32> = (0..test_truth.len()).map(|i| mean[i % 3]).collect();
-    let floor = metrics::psnr(&constant, &test_truth);
+    let constant: Vec<f32> = (0..truth.len()).map(|i| mean[i % 3]).collect();
+    let floor = metrics::psnr(&constant, truth);
 
     let model = NerfModel::vanilla(cfg).unwrap();
     let mut engine = Engine::new(model, 2);
-    let t0 = Instant::now();
-    for _ in 0..300 {
-        engine.train_step(&rays, &colors, Some(&keep));
-    }
-    let psnr = held_out_psnr(&mut engine, &test_rays, &test_truth);
-    eprintln!(
-        "constant image {floor:.2} dB, trained {psnr:.2} dB after {:.1} s",
-        t0.elapsed().as_secs_f64()
-    );
+    let (psnr, seconds) = scene.train_and_score(&mut engine, 300);
+    eprintln!("constant image {floor:.2} dB, trained {psnr:.2} dB after {seconds:.1} s");
     assert!(
         psnr > 24.0,
         "PSNR {psnr:.2} dB (constant image: {floor:.2} dB)"
@@ -155,13 +155,9 @@ fn procedural_sphere_trains_to_psnr_threshold() {
 
     // Same seed, same thread count: the same parameters.
     let mut again = Engine::new(NerfModel::vanilla(config()).unwrap(), 2);
-    for _ in 0..3 {
-        again.train_step(&rays, &colors, Some(&keep));
-    }
+    scene.train_and_score(&mut again, 3);
     let mut third = Engine::new(NerfModel::vanilla(config()).unwrap(), 2);
-    for _ in 0..3 {
-        third.train_step(&rays, &colors, Some(&keep));
-    }
+    scene.train_and_score(&mut third, 3);
     assert_eq!(again.model.params, third.model.params);
 }
 
@@ -184,23 +180,10 @@ fn procedural_sphere_trains_with_the_hash_grid_field() {
     cfg.adam.lr = 1e-2;
     cfg.adam.beta2 = 0.99;
     cfg.adam.eps = 1e-15;
-    let Scene {
-        rays,
-        colors,
-        keep,
-        test_rays,
-        test_truth,
-    } = Scene::new(&cfg);
+    let scene = Scene::new(&cfg);
     let mut engine = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
-    let t0 = Instant::now();
-    for _ in 0..300 {
-        engine.train_step(&rays, &colors, Some(&keep));
-    }
-    let psnr = held_out_psnr(&mut engine, &test_rays, &test_truth);
-    eprintln!(
-        "hash grid: {psnr:.2} dB after {:.1} s",
-        t0.elapsed().as_secs_f64()
-    );
+    let (psnr, seconds) = scene.train_and_score(&mut engine, 300);
+    eprintln!("hash grid: {psnr:.2} dB after {seconds:.1} s");
     // The vanilla field reaches about 27 dB in these 300 steps.
     assert!(psnr > 28.0, "PSNR {psnr:.2} dB");
 }
@@ -211,21 +194,12 @@ fn procedural_sphere_trains_with_one_field_for_both_passes() {
         shared_field: true,
         ..config()
     };
-    let Scene {
-        rays,
-        colors,
-        keep,
-        test_rays,
-        test_truth,
-    } = Scene::new(&cfg);
+    let scene = Scene::new(&cfg);
     let model = NerfModel::vanilla(cfg).unwrap();
     // 16 + 16 evaluations per ray instead of 16 + 32.
     assert_eq!(model.samples_per_ray(), 32);
     let mut engine = Engine::new(model, 2);
-    for _ in 0..300 {
-        engine.train_step(&rays, &colors, Some(&keep));
-    }
-    let psnr = held_out_psnr(&mut engine, &test_rays, &test_truth);
+    let (psnr, _) = scene.train_and_score(&mut engine, 300);
     eprintln!("shared field: {psnr:.2} dB");
     // Same threshold as the two-field model in the same 300 steps.
     assert!(psnr > 24.0, "PSNR {psnr:.2} dB");

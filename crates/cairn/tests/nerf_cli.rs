@@ -58,6 +58,15 @@ fn orbit(out: &Path, gif: &Path, frames: &str, size: &str) -> Output {
     ])
 }
 
+/// `cairn nerf render` of the checkpoint in `out` into `dest`, with the cameras and options in `extra`.
+fn render(out: &Path, dest: &Path, extra: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    let ckpt = out.join("checkpoint.bin");
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> =
+        vec![&"nerf", &"render", &"--checkpoint", &ckpt, &"--out", &dest];
+    args.extend_from_slice(extra);
+    cairn(&args)
+}
+
 #[test]
 fn train_resume_render_and_orbit_the_vanilla_field() {
     let Some(lego) = dataset("nerf-synthetic-lego") else {
@@ -83,17 +92,12 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert!(t.contains("step 6"), "{t}");
 
     let renders = tmp.path().join("renders");
-    let o = cairn(&[
-        &"nerf",
-        &"render",
-        &"--checkpoint",
-        &out.join("checkpoint.bin"),
-        &"--cameras",
-        &lego.join("transforms_test.json"),
-        &"--with-images-only",
-        &"--out",
+    let test_views = lego.join("transforms_test.json");
+    let o = render(
+        &out,
         &renders,
-    ]);
+        &[&"--cameras", &test_views, &"--with-images-only"],
+    );
     assert!(o.status.success(), "{}", text(&o));
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(renders.join("metrics.json")).unwrap())
@@ -103,16 +107,7 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert!(!m["frames"].as_array().unwrap().is_empty());
     assert_eq!(m["checkpoint_step"], 6);
     // Held-out views by dataset are for LLFF and COLMAP data; a Blender scene names its transforms file.
-    let o = cairn(&[
-        &"nerf",
-        &"render",
-        &"--checkpoint",
-        &out.join("checkpoint.bin"),
-        &"--data",
-        &lego,
-        &"--out",
-        &renders,
-    ]);
+    let o = render(&out, &renders, &[&"--data", &lego]);
     assert!(!o.status.success());
     assert!(text(&o).contains("pass --cameras"), "{}", text(&o));
 
@@ -183,21 +178,20 @@ fn one_field_for_both_passes_trains_resumes_and_renders_with_more_samples() {
     assert!(cfg.contains("\"shared_field\": true"), "{cfg}");
 
     let renders = tmp.path().join("renders");
-    let o = cairn(&[
-        &"nerf",
-        &"render",
-        &"--checkpoint",
-        &shared.join("checkpoint.bin"),
-        &"--cameras",
-        &lego.join("transforms_test.json"),
-        &"--with-images-only",
-        &"--n-coarse",
-        &"16",
-        &"--n-fine",
-        &"32",
-        &"--out",
+    let test_views = lego.join("transforms_test.json");
+    let o = render(
+        &shared,
         &renders,
-    ]);
+        &[
+            &"--cameras",
+            &test_views,
+            &"--with-images-only",
+            &"--n-coarse",
+            &"16",
+            &"--n-fine",
+            &"32",
+        ],
+    );
     assert!(o.status.success(), "{}", text(&o));
     assert!(renders.join("metrics.json").is_file());
 }
