@@ -74,6 +74,8 @@ pub struct PosedImage {
     pub cam_from_world: Rigid3,
     /// Row-major `height × width × 3` RGB in `[0, 1]`, composited on the background.
     pub rgb: Option<Vec<f32>>,
+    /// Row-major `height × width` opacity, for images with an alpha channel that is not all opaque.
+    pub alpha: Option<Vec<f32>>,
 }
 
 /// A set of posed images and the bounds of the scene.
@@ -217,8 +219,8 @@ pub fn read_blender_transforms(path: &Path, opts: &LoadOptions) -> Result<PosedI
             ImagePolicy::IfPresent => img_path.is_file(),
             ImagePolicy::Skip => false,
         };
-        let rgb = if want {
-            let (w, h, rgb) = load_rgb(&img_path, opts.background)?;
+        let rgba = if want {
+            let (w, h, rgb, alpha) = load_rgba(&img_path, opts.background)?;
             match size {
                 Some(s) if s != (w, h) => {
                     return Err(invalid(
@@ -233,11 +235,15 @@ pub fn read_blender_transforms(path: &Path, opts: &LoadOptions) -> Result<PosedI
                 }
                 _ => size = Some((w, h)),
             }
-            Some(downsample(&rgb, w as usize, h as usize, n as usize))
+            let (w, h, n) = (w as usize, h as usize, n as usize);
+            Some((
+                downsample(&rgb, w, h, n),
+                alpha.map(|a| downsample_channels(&a, w, h, n, 1)),
+            ))
         } else {
             None
         };
-        images.push((name, img_path, c2w, rgb));
+        images.push((name, img_path, c2w, rgba));
     }
     let (w_full, h_full) = size.or(opts.default_size).ok_or_else(|| {
         invalid(
@@ -269,12 +275,16 @@ pub fn read_blender_transforms(path: &Path, opts: &LoadOptions) -> Result<PosedI
     .map_err(|e| invalid(path, format!("camera: {e}")))?;
     let images = images
         .into_iter()
-        .map(|(name, img_path, c2w, rgb)| PosedImage {
-            name,
-            path: img_path,
-            camera: camera.clone(),
-            cam_from_world: cam_from_world_opengl(&c2w),
-            rgb,
+        .map(|(name, img_path, c2w, rgba)| {
+            let (rgb, alpha) = rgba.unzip();
+            PosedImage {
+                name,
+                path: img_path,
+                camera: camera.clone(),
+                cam_from_world: cam_from_world_opengl(&c2w),
+                rgb,
+                alpha: alpha.flatten(),
+            }
         })
         .collect();
     Ok(PosedImages {
@@ -351,6 +361,15 @@ fn rigid_from_world_from_cam(world_from_cam: &Matrix3<f64>, center: &Vector3<f64
 
 /// Decodes an image into row-major RGB `f32`, compositing any alpha on `background`.
 pub fn load_rgb(path: &Path, background: [f32; 3]) -> Result<(u32, u32, Vec<f32>), IoError> {
+    let (w, h, rgb, _) = load_rgba(path, background)?;
+    Ok((w, h, rgb))
+}
+
+/// Width, height, row-major RGB composited on a background, and the opacity when any is below 1.
+pub type Rgba = (u32, u32, Vec<f32>, Option<Vec<f32>>);
+
+/// [`load_rgb`], and the opacity of each pixel when any is below 1.
+pub fn load_rgba(path: &Path, background: [f32; 3]) -> Result<Rgba, IoError> {
     if !path.is_file() {
         return Err(invalid(path, "image file is missing"));
     }
@@ -358,33 +377,41 @@ pub fn load_rgb(path: &Path, background: [f32; 3]) -> Result<(u32, u32, Vec<f32>
     let rgba = img.to_rgba32f();
     let (w, h) = (rgba.width(), rgba.height());
     let mut out = Vec::with_capacity(w as usize * h as usize * 3);
+    let mut alpha = Vec::with_capacity(w as usize * h as usize);
     for p in rgba.pixels() {
         let a = p.0[3];
         for (c, bg) in p.0[..3].iter().zip(background) {
             out.push(c * a + bg * (1.0 - a));
         }
+        alpha.push(a);
     }
-    Ok((w, h, out))
+    let translucent = alpha.iter().any(|&a| a < 1.0);
+    Ok((w, h, out, translucent.then_some(alpha)))
 }
 
 /// Box-downsamples row-major RGB by `n`, dropping the partial last row/column blocks.
 pub fn downsample(rgb: &[f32], w: usize, h: usize, n: usize) -> Vec<f32> {
+    downsample_channels(rgb, w, h, n, 3)
+}
+
+/// [`downsample`] for row-major pixels of `ch` channels.
+pub fn downsample_channels(data: &[f32], w: usize, h: usize, n: usize, ch: usize) -> Vec<f32> {
     if n == 1 {
-        return rgb.to_vec();
+        return data.to_vec();
     }
     let (wo, ho) = (w / n, h / n);
-    let mut out = vec![0.0f32; wo * ho * 3];
+    let mut out = vec![0.0f32; wo * ho * ch];
     let norm = 1.0 / (n * n) as f32;
     for y in 0..ho {
         for dy in 0..n {
-            let row = &rgb[(y * n + dy) * w * 3..];
+            let row = &data[(y * n + dy) * w * ch..];
             for x in 0..wo {
-                let o = &mut out[(y * wo + x) * 3..(y * wo + x) * 3 + 3];
+                let o = &mut out[(y * wo + x) * ch..(y * wo + x) * ch + ch];
                 for dx in 0..n {
-                    let p = &row[(x * n + dx) * 3..(x * n + dx) * 3 + 3];
-                    o[0] += p[0];
-                    o[1] += p[1];
-                    o[2] += p[2];
+                    let p = &row[(x * n + dx) * ch..(x * n + dx) * ch + ch];
+                    for (a, b) in o.iter_mut().zip(p) {
+                        *a += b;
+                    }
                 }
             }
         }
@@ -584,6 +611,7 @@ pub fn read_llff(dir: &Path, opts: &LoadOptions) -> Result<PosedImages, IoError>
             camera,
             cam_from_world: rigid_from_world_from_cam(&rots[r], &center),
             rgb: Some(rgb),
+            alpha: None,
         });
     }
     Ok(PosedImages {
@@ -690,6 +718,7 @@ pub fn read_colmap(dir: &Path, opts: &LoadOptions) -> Result<PosedImages, IoErro
             camera,
             cam_from_world: Rigid3::from_center(im.cam_from_world.rotation, &((c - mean) * scale)),
             rgb,
+            alpha: None,
         });
     }
     Ok(PosedImages {

@@ -58,8 +58,8 @@ impl AdamState {
         }
     }
 
-    /// One update of `params` from `grads`.
-    pub fn update(&mut self, cfg: &AdamConfig, params: &mut [f32], grads: &[f32]) {
+    /// One update of `params` from `grad_scale · grads`.
+    pub fn update(&mut self, cfg: &AdamConfig, params: &mut [f32], grads: &[f32], grad_scale: f32) {
         let lr = cfg.lr_at(self.step);
         self.step += 1;
         let t = self.step as i32;
@@ -75,6 +75,7 @@ impl AdamState {
             .zip(self.m.iter_mut())
             .zip(self.v.iter_mut())
         {
+            let g = g * grad_scale;
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= alpha * *m / (v.sqrt() + eps);

@@ -1,8 +1,9 @@
 //! Checkpoints: the config, the parameters and Adam's state in one self-checking binary file.
 //!
 //! Layout (little-endian): magic `CAIRNNRF`, format version `u32`, config JSON length `u64` and bytes,
-//! parameter count `u64`, then `params`, `m`, `v` as `f32`, Adam's step `u64`, the training seconds `f64`, and an FNV-1a 64 checksum
-//! of every byte before it. A truncated or altered file fails the checksum or a length check; a file for a
+//! parameter count `u64`, then `params`, `m`, `v` as `f32`, Adam's step `u64`, the training seconds `f64`,
+//! the occupancy grid's cell count `u64` and values `f32` (version 2; 0 cells without a grid), and an
+//! FNV-1a 64 checksum of every byte before it. Version 1 files (no grid) still read. A truncated or altered file fails the checksum or a length check; a file for a
 //! different model fails the config comparison. Writing goes through a caller-provided writer so the
 //! binary can make it atomic (temporary file, then rename).
 
@@ -13,7 +14,7 @@ use crate::adam::AdamState;
 use crate::model::NerfConfig;
 
 const MAGIC: &[u8; 8] = b"CAIRNNRF";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// What a checkpoint holds.
 #[derive(Clone, Debug, PartialEq)]
@@ -23,6 +24,8 @@ pub struct Checkpoint {
     pub adam: AdamState,
     /// Wall-clock seconds of training so far (a resumed run's time budget continues from it).
     pub elapsed_s: f64,
+    /// The occupancy grid's cell values ([`crate::OccupancyGrid::values`]), for the occupancy sampler.
+    pub occupancy: Option<Vec<f32>>,
 }
 
 struct Fnv(u64);
@@ -46,6 +49,45 @@ fn f32s_to_bytes(v: &[f32], out: &mut Vec<u8>) {
     }
 }
 
+/// Reads a checkpoint's body front to back, naming the part that is cut short.
+struct Reader<'a> {
+    body: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn bytes(&mut self, len: usize, what: &'static str) -> Result<&'a [u8], NerfError> {
+        let s = self
+            .pos
+            .checked_add(len)
+            .and_then(|end| self.body.get(self.pos..end))
+            .ok_or_else(|| NerfError::Checkpoint {
+                what,
+                message: format!("file ends at byte {} inside `{what}`", self.body.len()),
+            })?;
+        self.pos += len;
+        Ok(s)
+    }
+
+    fn u64(&mut self, what: &'static str) -> Result<u64, NerfError> {
+        Ok(u64::from_le_bytes(
+            self.bytes(8, what)?.try_into().unwrap_or([0; 8]),
+        ))
+    }
+
+    fn f32s(&mut self, n: usize, what: &'static str) -> Result<Vec<f32>, NerfError> {
+        let len = n.checked_mul(4).ok_or_else(|| NerfError::Checkpoint {
+            what,
+            message: "size overflow".into(),
+        })?;
+        Ok(self
+            .bytes(len, what)?
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect())
+    }
+}
+
 impl Checkpoint {
     /// Serialises the checkpoint.
     pub fn to_bytes(&self) -> Result<Vec<u8>, NerfError> {
@@ -65,6 +107,9 @@ impl Checkpoint {
         f32s_to_bytes(&self.adam.v, &mut out);
         out.extend_from_slice(&self.adam.step.to_le_bytes());
         out.extend_from_slice(&self.elapsed_s.to_le_bytes());
+        let grid = self.occupancy.as_deref().unwrap_or(&[]);
+        out.extend_from_slice(&(grid.len() as u64).to_le_bytes());
+        f32s_to_bytes(grid, &mut out);
         let mut h = Fnv::new();
         h.update(&out);
         out.extend_from_slice(&h.0.to_le_bytes());
@@ -98,48 +143,35 @@ impl Checkpoint {
                 "checksum mismatch: the file is truncated or corrupt".into(),
             ));
         }
-        let mut pos = 8usize;
-        let mut take = |len: usize, what: &'static str| -> Result<&[u8], NerfError> {
-            let s = body.get(pos..pos + len).ok_or_else(|| {
-                bad(
-                    what,
-                    format!("file ends at byte {} inside `{what}`", body.len()),
-                )
-            })?;
-            pos += len;
-            Ok(s)
-        };
-        let u64_of = |s: &[u8]| u64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
-        let version = u32::from_le_bytes(take(4, "version")?.try_into().unwrap_or([0; 4]));
-        if version != VERSION {
+        let mut r = Reader { body, pos: 8 };
+        let version = u32::from_le_bytes(r.bytes(4, "version")?.try_into().unwrap_or([0; 4]));
+        if !(1..=VERSION).contains(&version) {
             return Err(bad(
                 "version",
-                format!("format version {version}, this build reads {VERSION}"),
+                format!("format version {version}, this build reads 1 to {VERSION}"),
             ));
         }
-        let jlen = u64_of(take(8, "config length")?) as usize;
-        let config: NerfConfig = serde_json::from_slice(take(jlen, "config")?)
+        let jlen = r.u64("config length")? as usize;
+        let config: NerfConfig = serde_json::from_slice(r.bytes(jlen, "config")?)
             .map_err(|e| bad("config", e.to_string()))?;
-        let n = u64_of(take(8, "parameter count")?) as usize;
-        let mut floats = |what: &'static str| -> Result<Vec<f32>, NerfError> {
-            let s = take(
-                n.checked_mul(4)
-                    .ok_or_else(|| bad(what, "size overflow".into()))?,
-                what,
-            )?;
-            Ok(s.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect())
+        let n = r.u64("parameter count")? as usize;
+        let params = r.f32s(n, "params")?;
+        let m = r.f32s(n, "adam.m")?;
+        let v = r.f32s(n, "adam.v")?;
+        let step = r.u64("adam.step")?;
+        let elapsed_s = f64::from_bits(r.u64("elapsed_s")?);
+        let occupancy = if version >= 2 {
+            let cells = r.u64("occupancy cell count")? as usize;
+            (cells > 0)
+                .then(|| r.f32s(cells, "occupancy"))
+                .transpose()?
+        } else {
+            None
         };
-        let params = floats("params")?;
-        let m = floats("adam.m")?;
-        let v = floats("adam.v")?;
-        let step = u64_of(take(8, "adam.step")?);
-        let elapsed_s = f64::from_bits(u64_of(take(8, "elapsed_s")?));
-        if pos != body.len() {
+        if r.pos != body.len() {
             return Err(bad(
                 "trailer",
-                format!("{} unexpected bytes after the data", body.len() - pos),
+                format!("{} unexpected bytes after the data", body.len() - r.pos),
             ));
         }
         if !params.iter().all(|x| x.is_finite()) {
@@ -150,6 +182,7 @@ impl Checkpoint {
             params,
             adam: AdamState { m, v, step },
             elapsed_s,
+            occupancy,
         })
     }
 
@@ -178,6 +211,15 @@ impl Checkpoint {
                     expected.field,
                     expected.n_coarse,
                     expected.n_fine
+                ),
+            });
+        }
+        if c.sampler != expected.sampler {
+            return Err(NerfError::Checkpoint {
+                what: "config",
+                message: format!(
+                    "checkpoint samples rays with the {:?} sampler, not {:?}",
+                    c.sampler, expected.sampler
                 ),
             });
         }

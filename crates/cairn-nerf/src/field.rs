@@ -30,6 +30,16 @@ pub trait Field: Send + Sync {
         sigma: &mut [f32],
         rgb: &mut [f32],
     );
+    /// The density alone of `n` samples, keeping nothing for a backward pass: what an occupancy grid
+    /// and early ray termination need, at a fraction of [`Field::forward`]'s cost.
+    fn density(
+        &self,
+        params: &[f32],
+        ws: &mut Self::Workspace,
+        positions: &[f32],
+        n: usize,
+        sigma: &mut [f32],
+    );
     /// Accumulates `dL/dθ` into `grads` from `dL/dσ` and `dL/drgb` of the last forward pass.
     fn backward(
         &self,
@@ -181,6 +191,22 @@ impl Field for VanillaField {
         }
         for (c, &r) in rgb[..3 * n].iter_mut().zip(&ws.y[self.rgb_layer][..3 * n]) {
             *c = sigmoid(r);
+        }
+    }
+
+    fn density(
+        &self,
+        params: &[f32],
+        ws: &mut MlpWorkspace,
+        positions: &[f32],
+        n: usize,
+        sigma: &mut [f32],
+    ) {
+        self.pos_enc.encode(positions, n, &mut ws.inputs[0]);
+        // Both presets compute the density from layers before it alone.
+        self.mlp.forward_layers(params, ws, n, self.sigma_layer + 1);
+        for (s, &r) in sigma[..n].iter_mut().zip(&ws.y[self.sigma_layer][..n]) {
+            *s = softplus(r);
         }
     }
 

@@ -83,6 +83,35 @@ impl HashField {
     fn split<'a>(&self, params: &'a [f32]) -> (&'a [f32], &'a [f32]) {
         params.split_at(self.grid.num_params())
     }
+
+    /// The grid encoding of `n` positions into the density network's input, and which are in the box.
+    fn encode_positions(
+        &self,
+        grid_params: &[f32],
+        ws: &mut HashFieldWorkspace,
+        positions: &[f32],
+        n: usize,
+    ) {
+        let half = 0.5 / self.config.bound;
+        for (u, &p) in ws.unit[..3 * n].iter_mut().zip(&positions[..3 * n]) {
+            *u = p * half + 0.5;
+        }
+        for i in 0..n {
+            ws.inside[i] = (0..3).all(|k| (0.0..=1.0).contains(&ws.unit[k * n + i]));
+        }
+        self.grid
+            .encode(grid_params, &ws.unit, n, &mut ws.mlp.inputs[0]);
+    }
+
+    /// `σ = exp(raw)` inside the box, 0 outside, into `ws.sigma` and `sigma`.
+    fn densities(ws: &mut HashFieldWorkspace, n: usize, sigma: &mut [f32]) {
+        let raw = &ws.mlp.y[DENSITY_LAYER][..n];
+        for i in 0..n {
+            let s = if ws.inside[i] { trunc_exp(raw[i]) } else { 0.0 };
+            ws.sigma[i] = s;
+            sigma[i] = s;
+        }
+    }
 }
 
 /// Buffers of one batch: the networks' and the positions in the grid's unit cube.
@@ -135,26 +164,28 @@ impl Field for HashField {
         rgb: &mut [f32],
     ) {
         let (grid_params, mlp_params) = self.split(params);
-        let half = 0.5 / self.config.bound;
-        for (u, &p) in ws.unit[..3 * n].iter_mut().zip(&positions[..3 * n]) {
-            *u = p * half + 0.5;
-        }
-        for i in 0..n {
-            ws.inside[i] = (0..3).all(|k| (0.0..=1.0).contains(&ws.unit[k * n + i]));
-        }
-        self.grid
-            .encode(grid_params, &ws.unit, n, &mut ws.mlp.inputs[0]);
+        self.encode_positions(grid_params, ws, positions, n);
         sh_encode(dirs, n, &mut ws.mlp.inputs[1]);
         self.mlp.forward(mlp_params, &mut ws.mlp, n);
-        let raw = &ws.mlp.y[DENSITY_LAYER][..n];
-        for i in 0..n {
-            let s = if ws.inside[i] { trunc_exp(raw[i]) } else { 0.0 };
-            ws.sigma[i] = s;
-            sigma[i] = s;
-        }
+        Self::densities(ws, n, sigma);
         for (c, &r) in rgb[..3 * n].iter_mut().zip(&ws.mlp.y[RGB_LAYER][..3 * n]) {
             *c = sigmoid(r);
         }
+    }
+
+    fn density(
+        &self,
+        params: &[f32],
+        ws: &mut HashFieldWorkspace,
+        positions: &[f32],
+        n: usize,
+        sigma: &mut [f32],
+    ) {
+        let (grid_params, mlp_params) = self.split(params);
+        self.encode_positions(grid_params, ws, positions, n);
+        self.mlp
+            .forward_layers(mlp_params, &mut ws.mlp, n, DENSITY_LAYER + 1);
+        Self::densities(ws, n, sigma);
     }
 
     fn backward(

@@ -123,8 +123,14 @@ impl Mlp {
 
     /// Forward pass over `n ≤ ws.capacity` samples whose inputs are in `ws.inputs`.
     pub fn forward(&self, params: &[f32], ws: &mut MlpWorkspace, n: usize) {
+        self.forward_layers(params, ws, n, self.layers.len());
+    }
+
+    /// The forward pass of the first `count` layers only (a density head that does not need the
+    /// colour layers after it).
+    pub fn forward_layers(&self, params: &[f32], ws: &mut MlpWorkspace, n: usize, count: usize) {
         debug_assert!(n <= ws.capacity);
-        for (k, l) in self.layers.iter().enumerate() {
+        for (k, l) in self.layers.iter().enumerate().take(count) {
             let (w_offs, b_off) = &self.offsets[k];
             let (done, rest) = ws.y.split_at_mut(k);
             let y = &mut rest[0][..l.out * n];

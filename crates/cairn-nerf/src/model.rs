@@ -10,12 +10,53 @@ use crate::NerfError;
 use crate::adam::{AdamConfig, AdamState};
 use crate::field::{Field, VanillaConfig, VanillaField};
 use crate::hash_field::{HashField, HashFieldConfig};
+use crate::march::MarchBufs;
+use crate::occupancy::{OccupancyConfig, OccupancyGrid};
 use crate::rays::{RaySource, Rays, StoredRays};
 use crate::render::{RayOutput, render_ray, render_ray_backward};
 use crate::sampler::{importance, merge_sorted, stratified};
 
 /// The fields [`NerfConfig::model`] names.
 pub const MODELS: &[&str] = &["vanilla", "hash"];
+
+/// Where along a ray the field is evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SamplerKind {
+    /// NeRF's: stratified samples for the coarse pass, importance samples from its weights for the fine.
+    Hierarchical,
+    /// Instant-NGP's: one field, samples marched through an [`OccupancyGrid`]'s occupied cells until the
+    /// transmittance vanishes, and a fixed number of samples per step (the rays adapt).
+    Occupancy,
+}
+
+/// Settings of [`SamplerKind::Occupancy`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MarchConfig {
+    /// Samples one training step trains on: it draws rays until their samples reach this.
+    pub samples_per_step: usize,
+    /// At most this many samples per ray (Instant-NGP's 1024 steps across the box).
+    pub max_samples_per_ray: usize,
+    /// The step grows as `t · cone_angle` (0: a constant step, for bounded scenes; 1/256 for unbounded).
+    pub cone_angle: f32,
+    /// A ray stops once its transmittance falls below this (early ray termination).
+    pub min_transmittance: f32,
+    /// Samples per field evaluation in a worker: bounds its activation buffers.
+    pub chunk_samples: usize,
+}
+
+impl Default for MarchConfig {
+    fn default() -> Self {
+        Self {
+            samples_per_step: 1 << 16,
+            max_samples_per_ray: 1024,
+            cone_angle: 0.0,
+            min_transmittance: 1e-4,
+            chunk_samples: 2048,
+        }
+    }
+}
 
 /// Everything that defines a model and its training; stored in every checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -49,6 +90,12 @@ pub struct NerfConfig {
     pub seed: u64,
     /// The downscale factor of the training images (so rendering defaults to the same size).
     pub downscale: u32,
+    pub sampler: SamplerKind,
+    pub march: MarchConfig,
+    pub occupancy: OccupancyConfig,
+    /// Train on a random background colour per ray (composited through the pixels' opacity), so that
+    /// the field cannot paint the data's background into empty space (Instant-NGP's choice for RGBA).
+    pub random_background: bool,
 }
 
 impl Default for NerfConfig {
@@ -69,6 +116,10 @@ impl Default for NerfConfig {
             chunk_rays: 16,
             seed: 0,
             downscale: 1,
+            sampler: SamplerKind::Hierarchical,
+            march: MarchConfig::default(),
+            occupancy: OccupancyConfig::default(),
+            random_background: false,
         }
     }
 }
@@ -108,6 +159,31 @@ impl NerfConfig {
                 "field",
                 "width must be ≥ 2 and at most 20 bands",
             ));
+        }
+        if self.sampler == SamplerKind::Occupancy {
+            self.occupancy.validate()?;
+            let m = &self.march;
+            if !self.shared_field {
+                return Err(NerfError::config(
+                    "shared_field",
+                    "the occupancy sampler trains one field: set shared_field",
+                ));
+            }
+            if m.samples_per_step == 0
+                || m.max_samples_per_ray == 0
+                || m.chunk_samples < m.max_samples_per_ray
+            {
+                return Err(NerfError::config(
+                    "march",
+                    "samples per step and per ray must be positive, and chunk_samples at least max_samples_per_ray",
+                ));
+            }
+            if !(m.cone_angle >= 0.0 && m.min_transmittance >= 0.0 && m.min_transmittance < 1.0) {
+                return Err(NerfError::config(
+                    "march",
+                    "cone_angle must be ≥ 0 and min_transmittance in [0, 1)",
+                ));
+            }
         }
         if self.adam.lr.is_nan() || self.adam.lr <= 0.0 {
             return Err(NerfError::config(
@@ -200,7 +276,7 @@ impl<F: Field> NerfModel<F> {
 
 /// The buffers of one worker (one core).
 pub struct Worker<F: Field> {
-    cws: F::Workspace,
+    pub(crate) cws: F::Workspace,
     fws: F::Workspace,
     pass_c: Pass,
     /// The fine pass's merged samples (coarse and importance, sorted along each ray).
@@ -216,6 +292,8 @@ pub struct Worker<F: Field> {
     /// Sums of squared colour errors (over rays and channels) since the last reset.
     pub sse_coarse: f64,
     pub sse_fine: f64,
+    /// The occupancy sampler's buffers (empty for the hierarchical one).
+    pub(crate) march: MarchBufs,
 }
 
 /// Per-sample buffers of one pass for a chunk of rays, column-major with leading dimension `cap`.
@@ -437,6 +515,23 @@ impl<F: Field> Worker<F> {
     pub fn new(model: &NerfModel<F>) -> Self {
         let c = &model.config;
         let r = c.chunk_rays;
+        if c.sampler == SamplerKind::Occupancy {
+            let march = MarchBufs::new(&c.march);
+            return Self {
+                cws: model.coarse.workspace(march.field_capacity()),
+                fws: model.fine.workspace(0),
+                pass_c: Pass::new(0, 0),
+                pass_f: Pass::new(0, 0),
+                pass_i: Pass::new(0, 0),
+                src: Vec::new(),
+                t_imp: Vec::new(),
+                cdf: Vec::new(),
+                grads: vec![0.0; model.num_params()],
+                sse_coarse: 0.0,
+                sse_fine: 0.0,
+                march,
+            };
+        }
         Self {
             cws: model.coarse.workspace(r * c.n_coarse),
             fws: model.fine.workspace(r * (c.n_coarse + c.n_fine)),
@@ -456,6 +551,7 @@ impl<F: Field> Worker<F> {
             grads: vec![0.0; model.num_params()],
             sse_coarse: 0.0,
             sse_fine: 0.0,
+            march: MarchBufs::default(),
         }
     }
 
@@ -616,26 +712,39 @@ pub struct StepStats {
     pub loss: f64,
     /// PSNR of the fine pass on this batch.
     pub psnr: f64,
+    /// Samples trained on (forward and backward).
     pub samples: u64,
+    /// Rays trained on.
+    pub rays: u64,
 }
 
 /// A model with its optimiser and one worker per core.
 pub struct Engine<F: Field> {
     pub model: NerfModel<F>,
     pub adam: AdamState,
-    workers: Vec<Worker<F>>,
+    /// The occupancy sampler's grid (`None` for the hierarchical sampler).
+    pub occupancy: Option<OccupancyGrid>,
+    pub(crate) workers: Vec<Worker<F>>,
     batch: Rays,
     batch_target: Vec<[f32; 3]>,
 }
 
 impl<F: Field> Engine<F> {
+    /// # Panics
+    /// When the occupancy grid's settings are invalid (checked by [`NerfConfig::validate`] first).
     pub fn new(model: NerfModel<F>, threads: usize) -> Self {
         let workers = (0..threads.max(1)).map(|_| Worker::new(&model)).collect();
         let adam = AdamState::new(model.num_params());
-        let b = model.config.batch_rays;
+        let c = &model.config;
+        let b = c.batch_rays;
+        let occupancy = (c.sampler == SamplerKind::Occupancy).then(|| {
+            OccupancyGrid::new(c.occupancy.clone(), c.scene_bound.unwrap_or(c.hash.bound))
+                .expect("occupancy settings validated with the config")
+        });
         Self {
             model,
             adam,
+            occupancy,
             workers,
             batch: Rays {
                 origins: Vec::with_capacity(b),
@@ -665,6 +774,9 @@ impl<F: Field> Engine<F> {
 
     /// [`Engine::train_step`] on the rays of any [`RaySource`] (all with `near < far`).
     pub fn train_step_from<S: RaySource>(&mut self, source: &S, pool: Option<&[u32]>) -> StepStats {
+        if self.occupancy.is_some() {
+            return self.march_step(source, pool);
+        }
         let cfg = &self.model.config;
         let b = cfg.batch_rays;
         let step = self.adam.step;
@@ -727,7 +839,7 @@ impl<F: Field> Engine<F> {
             sse_f += w.sse_fine;
         }
         self.adam
-            .update(&self.model.config.adam, &mut self.model.params, g);
+            .update(&self.model.config.adam, &mut self.model.params, g, 1.0);
         let denom = 3.0 * b as f64;
         let loss = if self.model.config.n_fine > 0 {
             (sse_c + sse_f) / denom
@@ -738,6 +850,7 @@ impl<F: Field> Engine<F> {
             loss,
             psnr: psnr_from_mse(sse_f / denom),
             samples: (b * self.model.samples_per_ray()) as u64,
+            rays: b as u64,
         }
     }
 
@@ -750,6 +863,10 @@ impl<F: Field> Engine<F> {
             opacity: 0.0,
         };
         let mut out = vec![empty; rays.len()];
+        if self.occupancy.is_some() {
+            self.march_render(rays, &mut out);
+            return out;
+        }
         let valid: Vec<usize> = (0..rays.len())
             .filter(|&i| rays.near[i] < rays.far[i])
             .collect();

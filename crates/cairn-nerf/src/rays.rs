@@ -116,7 +116,11 @@ pub struct TrainRay {
     pub dir: [f32; 3],
     pub near: f32,
     pub far: f32,
+    /// The colour composited on the data's background.
     pub color: [f32; 3],
+    /// The pixel's opacity (1 for opaque images): with it, a trainer can composite on another background
+    /// (`color + (1 - alpha) · (bg - data_bg)`).
+    pub alpha: f32,
 }
 
 /// Where a trainer draws its rays from: `len()` rays crossing the scene (`near < far`), by index.
@@ -146,6 +150,7 @@ impl RaySource for StoredRays<'_> {
             near: self.rays.near[i],
             far: self.rays.far[i],
             color: self.colors[i],
+            alpha: 1.0,
         }
     }
 }
@@ -164,6 +169,8 @@ pub struct PixelRays {
 struct PixelView {
     eye: Eye,
     rgb: Vec<f32>,
+    /// Row-major opacity, when the image has any.
+    alpha: Option<Vec<f32>>,
     /// Row-major pixel indices whose ray crosses the scene.
     pixels: Vec<u32>,
 }
@@ -192,12 +199,25 @@ impl PixelRays {
                 })
                 .map(|p| p as u32)
                 .collect();
-            let view = PixelView { eye, rgb, pixels };
+            let view = PixelView {
+                eye,
+                rgb,
+                alpha: None,
+                pixels,
+            };
             out.starts
                 .push(out.starts.last().unwrap() + view.pixels.len());
             out.views.push(view);
         }
         out
+    }
+
+    /// Gives each view its opacity (row-major, one per pixel; `None` for opaque images).
+    pub fn with_alpha(mut self, alpha: Vec<Option<Vec<f32>>>) -> Self {
+        for (view, a) in self.views.iter_mut().zip(alpha) {
+            view.alpha = a;
+        }
+        self
     }
 
     /// The indices of the rays in the central half of their image (NeRF's `precrop`).
@@ -239,6 +259,7 @@ impl RaySource for PixelRays {
             near,
             far,
             color: [view.rgb[3 * p], view.rgb[3 * p + 1], view.rgb[3 * p + 2]],
+            alpha: view.alpha.as_ref().map_or(1.0, |a| a[p]),
         }
     }
 }

@@ -18,8 +18,41 @@ pub struct RayOutput {
 /// The colour channels of one ray's samples: `rgb[c][i]`.
 pub type Channels<'a> = [&'a [f32]; 3];
 
+/// `δ_i` of sorted samples `t`: the gap to the next one, the last ending at `far`.
+#[inline(always)]
+fn gap(t: &[f32], far: f32, i: usize) -> f32 {
+    if i + 1 < t.len() { t[i + 1] } else { far }.max(t[i]) - t[i]
+}
+
 /// Renders one ray and writes the weights `w_i`.
 pub fn render_ray(
+    t: &[f32],
+    far: f32,
+    sigma: &[f32],
+    rgb: Channels,
+    bg: [f32; 3],
+    weights: &mut [f32],
+) -> RayOutput {
+    composite(|i| gap(t, far, i), t, far, sigma, rgb, bg, weights)
+}
+
+/// [`render_ray`] for marched samples, each with its own step `dt[i]` (samples skip empty space, so
+/// the gap to the next sample is not the step); `far` only sets the depth of what is transmitted.
+pub fn render_ray_steps(
+    t: &[f32],
+    dt: &[f32],
+    far: f32,
+    sigma: &[f32],
+    rgb: Channels,
+    bg: [f32; 3],
+    weights: &mut [f32],
+) -> RayOutput {
+    composite(|i| dt[i], t, far, sigma, rgb, bg, weights)
+}
+
+#[inline(always)]
+fn composite(
+    delta: impl Fn(usize) -> f32,
     t: &[f32],
     far: f32,
     sigma: &[f32],
@@ -33,13 +66,7 @@ pub fn render_ray(
     let mut depth = 0.0f32;
     let mut opacity = 0.0f32;
     for i in 0..n {
-        let delta = if i + 1 < n {
-            t[i + 1] - t[i]
-        } else {
-            far - t[i]
-        }
-        .max(0.0);
-        let next = trans * crate::fastmath::exp(-sigma[i] * delta);
+        let next = trans * crate::fastmath::exp(-sigma[i] * delta(i));
         let w = trans - next;
         weights[i] = w;
         for c in 0..3 {
@@ -72,25 +99,53 @@ pub fn render_ray_backward(
     d_sigma: &mut [f32],
     d_rgb: [&mut [f32]; 3],
 ) {
-    let n = t.len();
+    composite_backward(
+        |i| gap(t, far, i),
+        rgb,
+        bg,
+        weights,
+        d_color,
+        d_sigma,
+        d_rgb,
+    );
+}
+
+/// The backward pass of [`render_ray_steps`].
+pub fn render_ray_steps_backward(
+    dt: &[f32],
+    rgb: Channels,
+    bg: [f32; 3],
+    weights: &[f32],
+    d_color: [f32; 3],
+    d_sigma: &mut [f32],
+    d_rgb: [&mut [f32]; 3],
+) {
+    composite_backward(|i| dt[i], rgb, bg, weights, d_color, d_sigma, d_rgb);
+}
+
+#[inline(always)]
+fn composite_backward(
+    delta: impl Fn(usize) -> f32,
+    rgb: Channels,
+    bg: [f32; 3],
+    weights: &[f32],
+    d_color: [f32; 3],
+    d_sigma: &mut [f32],
+    d_rgb: [&mut [f32]; 3],
+) {
+    let n = weights.len();
     let [dr, dg, db] = d_rgb;
     // Suffix sum S = Σ_{i>k} w_i g·(c_i - bg), walked from the back; T_{k+1} recovered as
     // 1 - Σ_{i≤k} w_i (more accurate than dividing transmittances).
     let mut cum_w: f32 = weights.iter().sum();
     let mut suffix = 0.0f32;
     for k in (0..n).rev() {
-        let delta = if k + 1 < n {
-            t[k + 1] - t[k]
-        } else {
-            far - t[k]
-        }
-        .max(0.0);
         let w = weights[k];
         let gc = d_color[0] * (rgb[0][k] - bg[0])
             + d_color[1] * (rgb[1][k] - bg[1])
             + d_color[2] * (rgb[2][k] - bg[2]);
         let t_next = (1.0 - cum_w).max(0.0);
-        d_sigma[k] = delta * (t_next * gc - suffix);
+        d_sigma[k] = delta(k) * (t_next * gc - suffix);
         suffix += w * gc;
         cum_w -= w;
         dr[k] = w * d_color[0];

@@ -23,6 +23,7 @@ fn checkpoint() -> Checkpoint {
             step: 42,
         },
         elapsed_s: 12.5,
+        occupancy: Some(vec![0.0, 0.25, 3.5]),
     }
 }
 

@@ -16,7 +16,7 @@ use cairn_io::nerf_data::{self, ImagePolicy, LoadOptions, PosedImage, PosedImage
 use cairn_io::write_atomic;
 use cairn_nerf::{
     Checkpoint, Engine, Field, MlpPreset, NerfConfig, NerfError, NerfModel, PixelRays, RaySource,
-    Rays, camera_rays, look_at, metrics,
+    Rays, SamplerKind, camera_rays, look_at, metrics,
 };
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -40,6 +40,12 @@ pub enum Format {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SamplerArg {
+    Occupancy,
+    Hierarchical,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
     Course,
     Paper,
@@ -53,10 +59,29 @@ pub struct TrainArgs {
     /// Dataset format; found from the folder's files when omitted.
     #[arg(long, value_enum)]
     format: Option<Format>,
-    /// The field: `vanilla` (NeRF's positional encoding and MLP) or `hash` (Instant-NGP's hash grid and
-    /// tiny MLPs).
-    #[arg(long, default_value = "vanilla")]
+    /// The field: `hash` (Instant-NGP's hash grid and tiny MLPs) or `vanilla` (NeRF's positional
+    /// encoding and MLP).
+    #[arg(long, default_value = "hash")]
     model: String,
+    /// Where rays are sampled: `occupancy` (marching through an occupancy grid, early termination, a
+    /// fixed number of samples per step; the default for `hash`) or `hierarchical` (NeRF's coarse and
+    /// fine passes; the default for `vanilla`).
+    #[arg(long, value_enum)]
+    sampler: Option<SamplerArg>,
+    /// Occupancy sampler: samples per training step (the rays per step adapt to reach it).
+    #[arg(long, default_value_t = 1 << 16)]
+    samples_per_step: usize,
+    /// Occupancy sampler: the step grows as distance × this (default: 0 for scenes with a known box,
+    /// 1/256 for others).
+    #[arg(long)]
+    cone_angle: Option<f32>,
+    /// Occupancy sampler: nested grids, each twice the last (default: 1 for scenes with a known box).
+    #[arg(long)]
+    cascades: Option<usize>,
+    /// Occupancy sampler: train on the data's background instead of a random colour per ray (the
+    /// default for images with an alpha channel).
+    #[arg(long)]
+    fixed_background: bool,
     #[arg(long, value_enum, default_value_t = Preset::Course)]
     preset: Preset,
     /// Integer downscale of the images.
@@ -287,6 +312,22 @@ fn config_from(args: &TrainArgs, data: &PosedImages) -> NerfConfig {
         Preset::Course => MlpPreset::Course,
         Preset::Paper => MlpPreset::Paper,
     };
+    let occupancy = match args.sampler {
+        Some(s) => s == SamplerArg::Occupancy,
+        None => c.model == "hash",
+    };
+    if occupancy {
+        let bounded = data.scene_bound.is_some();
+        c.sampler = SamplerKind::Occupancy;
+        c.shared_field = true;
+        c.march.samples_per_step = args.samples_per_step;
+        c.march.cone_angle = args
+            .cone_angle
+            .unwrap_or(if bounded { 0.0 } else { 1.0 / 256.0 });
+        c.occupancy.cascades = args.cascades.unwrap_or(if bounded { 1 } else { 4 });
+        c.random_background =
+            !args.fixed_background && data.images.iter().any(|im| im.alpha.is_some());
+    }
     if c.model == "hash" {
         // Instant-NGP's Adam: a large step for the table, β2 = 0.99 and a tiny ε so that rarely touched
         // entries still move.
@@ -315,6 +356,7 @@ fn write_checkpoint<F: Field>(path: &Path, engine: &Engine<F>, elapsed_s: f64) -
         params: engine.model.params.clone(),
         adam: engine.adam.clone(),
         elapsed_s,
+        occupancy: engine.occupancy.as_ref().map(|g| g.values().to_vec()),
     };
     write_bytes(path, &ck.to_bytes()?)
 }
@@ -383,8 +425,7 @@ fn train_model<F: Field>(
     let model = build(cfg.clone())?;
     let mut engine = Engine::new(model, threads(args.threads));
     if let Some(ck) = resumed {
-        engine.model.params = ck.params;
-        engine.adam = ck.adam;
+        restore(&mut engine, ck, &ckpt_path)?;
         eprintln!(
             "resumed from {} at step {} ({:.0} s trained)",
             ckpt_path.display(),
@@ -397,11 +438,13 @@ fn train_model<F: Field>(
     // The training pixels whose rays cross the scene; each ray is made when a batch draws it.
     let n_images = data.images.len();
     let mut views = Vec::with_capacity(n_images);
+    let mut alpha = Vec::with_capacity(n_images);
     for im in data.images {
         let rgb = im.rgb.context("training image without pixels")?;
         views.push((im.camera, im.cam_from_world, rgb));
+        alpha.push(im.alpha);
     }
-    let rays = PixelRays::new(views, cfg.near, cfg.far, cfg.scene_bound);
+    let rays = PixelRays::new(views, cfg.near, cfg.far, cfg.scene_bound).with_alpha(alpha);
     let central = rays.central();
     if rays.is_empty() {
         bail!("no training ray crosses the scene");
@@ -448,6 +491,7 @@ fn train_model<F: Field>(
     let mut window_samples = 0u64;
     let mut window_start = Instant::now();
     let mut samples_per_s = 0.0;
+    let mut occupancy_msg = String::new();
     while engine.step() < args.steps {
         let elapsed = elapsed0 + start.elapsed().as_secs_f64();
         if budget_s.is_some_and(|b| elapsed >= b) {
@@ -479,8 +523,22 @@ fn train_model<F: Field>(
             window_start = Instant::now();
         }
         bar.set_position(step);
+        let occupied = engine
+            .occupancy
+            .as_ref()
+            .filter(|_| step.is_multiple_of(16))
+            .map(|g| {
+                format!(
+                    " {} rays, occupied {:.1} %",
+                    st.rays,
+                    100.0 * g.occupied_fraction()
+                )
+            });
+        if let Some(o) = occupied {
+            occupancy_msg = o;
+        }
         bar.set_message(format!(
-            "loss {ema_loss:.5} psnr {ema_psnr:.2} dB {:.0} samples/s",
+            "loss {ema_loss:.5} psnr {ema_psnr:.2} dB {:.0} samples/s{occupancy_msg}",
             samples_per_s
         ));
         let mut val_psnr = String::new();
@@ -560,9 +618,26 @@ fn engine_from<F: Field>(
     ck.check_compatible(&model.config, model.num_params())
         .with_context(|| format!("{}", path.display()))?;
     let mut engine = Engine::new(model, threads(threads_opt));
+    let elapsed_s = ck.elapsed_s;
+    restore(&mut engine, ck, path)?;
+    Ok((engine, elapsed_s))
+}
+
+/// Puts a checkpoint's parameters, optimiser state and occupancy grid into `engine`.
+fn restore<F: Field>(engine: &mut Engine<F>, ck: Checkpoint, path: &Path) -> Result<()> {
     engine.model.params = ck.params;
     engine.adam = ck.adam;
-    Ok((engine, ck.elapsed_s))
+    match (engine.occupancy.as_mut(), ck.occupancy) {
+        (Some(grid), Some(values)) => grid
+            .set_values(&values)
+            .with_context(|| format!("{}", path.display()))?,
+        (Some(_), None) => bail!(
+            "{}: the checkpoint has no occupancy grid, but its model marches through one",
+            path.display()
+        ),
+        _ => {}
+    }
+    Ok(())
 }
 
 fn render(args: RenderArgs) -> Result<()> {
