@@ -3,6 +3,7 @@
 //! The optimiser's state lives here, apart from the parameters and from the kernels that produce the
 //! gradients, so any field (vanilla MLP, hash grid) trains with it.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Adam's settings. The decay is `lr(step) = lr · decay_rate^(step / decay_steps)`.
@@ -58,8 +59,15 @@ impl AdamState {
         }
     }
 
-    /// One update of `params` from `grad_scale · grads`.
-    pub fn update(&mut self, cfg: &AdamConfig, params: &mut [f32], grads: &[f32], grad_scale: f32) {
+    /// One update of `params` from `grad_scale · Σ grads` (the workers' gradients, summed here), which
+    /// it leaves zeroed for the next step: one pass over the memory instead of three.
+    pub fn update(
+        &mut self,
+        cfg: &AdamConfig,
+        params: &mut [f32],
+        grads: &mut [&mut [f32]],
+        grad_scale: f32,
+    ) {
         let lr = cfg.lr_at(self.step);
         self.step += 1;
         let t = self.step as i32;
@@ -69,16 +77,40 @@ impl AdamState {
         let alpha = lr * bc2.sqrt() / bc1;
         let eps = cfg.eps * bc2.sqrt();
         let (b1, b2) = (cfg.beta1, cfg.beta2);
-        for (((p, g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
-        {
-            let g = g * grad_scale;
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= alpha * *m / (v.sqrt() + eps);
+        // Blocks of 16 k parameters, shared among the cores (a hash grid has tens of millions).
+        const BLOCK: usize = 1 << 14;
+        let n = params.len();
+        let blocks = n.div_ceil(BLOCK);
+        // Each block's slices of every gradient, so that the blocks can go to different threads.
+        let mut per_block: Vec<Vec<&mut [f32]>> = (0..blocks).map(|_| Vec::new()).collect();
+        for g in grads.iter_mut() {
+            for (b, chunk) in g[..n].chunks_mut(BLOCK).enumerate() {
+                per_block[b].push(chunk);
+            }
         }
+        params
+            .par_chunks_mut(BLOCK)
+            .zip(self.m.par_chunks_mut(BLOCK))
+            .zip(self.v.par_chunks_mut(BLOCK))
+            .zip(per_block.par_iter_mut())
+            .for_each(|(((p, m), v), gs)| {
+                let Some((sum, rest)) = gs.split_first_mut() else {
+                    return;
+                };
+                // The block stays in cache between the two passes; both vectorise.
+                for other in rest.iter_mut() {
+                    for (a, b) in sum.iter_mut().zip(other.iter_mut()) {
+                        *a += *b;
+                        *b = 0.0;
+                    }
+                }
+                for (((p, m), v), g) in p.iter_mut().zip(m).zip(v).zip(sum.iter_mut()) {
+                    let gs = *g * grad_scale;
+                    *g = 0.0;
+                    *m = b1 * *m + (1.0 - b1) * gs;
+                    *v = b2 * *v + (1.0 - b2) * gs * gs;
+                    *p -= alpha * *m / (v.sqrt() + eps);
+                }
+            });
     }
 }

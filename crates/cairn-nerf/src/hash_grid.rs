@@ -144,8 +144,9 @@ impl HashGrid {
         }
     }
 
-    /// The entry index of vertex `(x, y, z)` of `level`.
-    #[inline(always)]
+    /// The entry index of vertex `(x, y, z)` of `level` (what [`HashGrid::corners`] computes for all 8
+    /// corners at once).
+    #[cfg(test)]
     fn entry(level: &Level, x: u32, y: u32, z: u32) -> usize {
         let local = if level.dense {
             let side = level.resolution as usize + 1;
@@ -158,7 +159,8 @@ impl HashGrid {
         level.first_entry + local
     }
 
-    /// The 8 entries and trilinear weights of `p` (unit cube) at `level`.
+    /// The 8 entries and trilinear weights of `p` (unit cube) at `level`, corner `c` at offset
+    /// `(c & 1, c >> 1 & 1, c >> 2)`.
     #[inline(always)]
     fn corners(level: &Level, p: [f32; 3]) -> ([usize; 8], [f32; 8]) {
         let r = level.resolution as f32;
@@ -171,15 +173,43 @@ impl HashGrid {
             base[k] = i;
             frac[k] = g - i as f32;
         }
+        // The per-axis terms of the index, for the lower and the upper corner: the dense index and
+        // the hash are both sums (xors) of one term per axis, so 6 terms give all 8 corners.
+        let (tx, ty, tz) = if level.dense {
+            let side = level.resolution as usize + 1;
+            let (y, z) = (base[1] as usize * side, base[2] as usize * side * side);
+            (
+                [base[0] as usize, base[0] as usize + 1],
+                [y, y + side],
+                [z, z + side * side],
+            )
+        } else {
+            let hy = base[1].wrapping_mul(PRIME_Y);
+            let hz = base[2].wrapping_mul(PRIME_Z);
+            (
+                [base[0] as usize, base[0] as usize + 1],
+                [hy as usize, hy.wrapping_add(PRIME_Y) as usize],
+                [hz as usize, hz.wrapping_add(PRIME_Z) as usize],
+            )
+        };
+        let mask = level.num_entries - 1;
+        let (wx, wy, wz) = (
+            [1.0 - frac[0], frac[0]],
+            [1.0 - frac[1], frac[1]],
+            [1.0 - frac[2], frac[2]],
+        );
         let mut idx = [0usize; 8];
         let mut w = [0f32; 8];
         for c in 0..8 {
-            let (dx, dy, dz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
-            idx[c] = Self::entry(level, base[0] + dx, base[1] + dy, base[2] + dz);
-            let wx = if dx == 1 { frac[0] } else { 1.0 - frac[0] };
-            let wy = if dy == 1 { frac[1] } else { 1.0 - frac[1] };
-            let wz = if dz == 1 { frac[2] } else { 1.0 - frac[2] };
-            w[c] = wx * wy * wz;
+            let (dx, dy, dz) = (c & 1, (c >> 1) & 1, c >> 2);
+            let local = if level.dense {
+                tx[dx] + ty[dy] + tz[dz]
+            } else {
+                // num_entries is a power of two for hashed levels; the hash works on u32.
+                ((tx[dx] ^ ty[dy] ^ tz[dz]) as u32 as usize) & mask
+            };
+            idx[c] = level.first_entry + local;
+            w[c] = wx[dx] * wy[dy] * wz[dz];
         }
         (idx, w)
     }
@@ -190,6 +220,23 @@ impl HashGrid {
         debug_assert!(params.len() >= self.num_params());
         debug_assert!(positions.len() >= 3 * n && out.len() >= self.dim() * n);
         for (l, level) in self.levels.iter().enumerate() {
+            if f == 2 {
+                // Instant-NGP's two features: both from one 8-byte entry per corner.
+                let (o0, o1) = out[2 * l * n..(2 * l + 2) * n].split_at_mut(n);
+                for i in 0..n {
+                    let p = [positions[i], positions[n + i], positions[2 * n + i]];
+                    let (idx, w) = Self::corners(level, p);
+                    let (mut a0, mut a1) = (0.0f32, 0.0f32);
+                    for c in 0..8 {
+                        let e = &params[2 * idx[c]..2 * idx[c] + 2];
+                        a0 += w[c] * e[0];
+                        a1 += w[c] * e[1];
+                    }
+                    o0[i] = a0;
+                    o1[i] = a1;
+                }
+                continue;
+            }
             for i in 0..n {
                 let p = [positions[i], positions[n + i], positions[2 * n + i]];
                 let (idx, w) = Self::corners(level, p);
@@ -210,6 +257,23 @@ impl HashGrid {
         let f = self.config.features_per_level;
         debug_assert!(grads.len() >= self.num_params());
         for (l, level) in self.levels.iter().enumerate() {
+            if f == 2 {
+                let (g0, g1) = d_out[2 * l * n..(2 * l + 2) * n].split_at(n);
+                for i in 0..n {
+                    let (d0, d1) = (g0[i], g1[i]);
+                    if d0 == 0.0 && d1 == 0.0 {
+                        continue;
+                    }
+                    let p = [positions[i], positions[n + i], positions[2 * n + i]];
+                    let (idx, w) = Self::corners(level, p);
+                    for c in 0..8 {
+                        let e = &mut grads[2 * idx[c]..2 * idx[c] + 2];
+                        e[0] += w[c] * d0;
+                        e[1] += w[c] * d1;
+                    }
+                }
+                continue;
+            }
             for i in 0..n {
                 let p = [positions[i], positions[n + i], positions[2 * n + i]];
                 let (idx, w) = Self::corners(level, p);
@@ -318,6 +382,23 @@ mod tests {
                 // Weights sum to one.
                 assert!((out[(l * f + 1) * n + i] - 1.0).abs() < 1e-6);
             }
+        }
+    }
+
+    #[test]
+    fn corners_index_their_vertices() {
+        let g = HashGrid::new(HashGridConfig::default()).unwrap();
+        let p = [0.3172f32, 0.9, 0.0401];
+        for level in &g.levels {
+            let (idx, w) = HashGrid::corners(level, p);
+            let r = level.resolution as f32;
+            let base = p.map(|x| (x * r) as u32);
+            for (c, &got) in idx.iter().enumerate() {
+                let (dx, dy, dz) = ((c & 1) as u32, (c >> 1 & 1) as u32, (c >> 2) as u32);
+                let want = HashGrid::entry(level, base[0] + dx, base[1] + dy, base[2] + dz);
+                assert_eq!(got, want, "level {} corner {c}", level.resolution);
+            }
+            assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-5);
         }
     }
 

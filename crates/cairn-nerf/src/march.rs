@@ -524,7 +524,7 @@ impl<F: Field> Engine<F> {
             .par_iter_mut()
             .enumerate()
             .map(|(wi, w)| {
-                w.grads.fill(0.0);
+                // The gradients are zero: Adam's update leaves them so.
                 w.sse_fine = 0.0;
                 let mut wrng = ChaCha8Rng::seed_from_u64(
                     base_seed ^ (wi as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03),
@@ -532,22 +532,16 @@ impl<F: Field> Engine<F> {
                 w.march_train(model, grid, source, pool, &mut wrng, budget)
             })
             .collect();
-        let (first, rest) = self.workers.split_at_mut(1);
-        let g = &mut first[0].grads;
-        let mut sse = first[0].sse_fine;
-        for w in rest.iter() {
-            for (a, b) in g.iter_mut().zip(&w.grads) {
-                *a += b;
-            }
-            sse += w.sse_fine;
-        }
+        let sse: f64 = self.workers.iter().map(|w| w.sse_fine).sum();
         let rays: u64 = counts.iter().map(|c| c.0).sum();
         let samples: u64 = counts.iter().map(|c| c.1).sum();
         let denom = 3.0 * rays.max(1) as f64;
+        let mut grads: Vec<&mut [f32]> =
+            self.workers.iter_mut().map(|w| &mut w.grads[..]).collect();
         self.adam.update(
             &self.model.config.adam,
             &mut self.model.params,
-            g,
+            &mut grads,
             (1.0 / denom) as f32,
         );
         StepStats {

@@ -806,8 +806,8 @@ impl<F: Field> Engine<F> {
         let batch = RaySlice::of(&self.batch);
         let target = &self.batch_target;
         let base_seed = rng.random::<u64>();
+        // The gradients are zero: Adam's update leaves them so.
         self.workers.par_iter_mut().enumerate().for_each(|(wi, w)| {
-            w.grads.fill(0.0);
             w.sse_coarse = 0.0;
             w.sse_fine = 0.0;
             let mut wrng = ChaCha8Rng::seed_from_u64(
@@ -827,19 +827,18 @@ impl<F: Field> Engine<F> {
                 s = e;
             }
         });
-        // Sum the workers' gradients into the first one's buffer.
-        let (first, rest) = self.workers.split_at_mut(1);
-        let g = &mut first[0].grads;
-        let (mut sse_c, mut sse_f) = (first[0].sse_coarse, first[0].sse_fine);
-        for w in rest.iter() {
-            for (a, b) in g.iter_mut().zip(&w.grads) {
-                *a += b;
-            }
-            sse_c += w.sse_coarse;
-            sse_f += w.sse_fine;
-        }
-        self.adam
-            .update(&self.model.config.adam, &mut self.model.params, g, 1.0);
+        let (sse_c, sse_f) = self
+            .workers
+            .iter()
+            .fold((0.0, 0.0), |(c, f), w| (c + w.sse_coarse, f + w.sse_fine));
+        let mut grads: Vec<&mut [f32]> =
+            self.workers.iter_mut().map(|w| &mut w.grads[..]).collect();
+        self.adam.update(
+            &self.model.config.adam,
+            &mut self.model.params,
+            &mut grads,
+            1.0,
+        );
         let denom = 3.0 * b as f64;
         let loss = if self.model.config.n_fine > 0 {
             (sse_c + sse_f) / denom

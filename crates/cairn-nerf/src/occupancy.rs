@@ -7,8 +7,9 @@
 //! that holds it. Each cell keeps the optical thickness `σ · Δt_k` of its latest density samples
 //! (`Δt_k = 2^k · Δt_min`, the cascade's smallest step): an update decays every cell by `decay` and
 //! raises the sampled ones to their new value; a cell is occupied while its value exceeds
-//! `min(threshold, mean)`. During the warm-up every cell is sampled at each update; after it a random
-//! share of all cells and as many of the occupied ones.
+//! `min(threshold, mean)`. The first update samples every cell; later ones a random share of all cells
+//! and as many of the occupied ones (Instant-NGP samples every cell during its first 256 steps, which on
+//! a CPU would cost more than the training it serves).
 //!
 //! Cells are indexed `k·res³ + x + res·(y + res·z)`.
 
@@ -18,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::NerfError;
 
 /// Settings of the grid and of its updates; the defaults are Instant-NGP's, except `cells_per_update`
-/// (a quarter of theirs: a CPU evaluates densities far more slowly than the samples it trains on).
+/// (half of theirs: a CPU evaluates densities far more slowly than the samples it trains on).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct OccupancyConfig {
@@ -33,9 +34,7 @@ pub struct OccupancyConfig {
     pub threshold: f32,
     /// Training steps between updates (16).
     pub update_every: u64,
-    /// Steps during which every cell is sampled at each update (256).
-    pub warmup_steps: u64,
-    /// After the warm-up: uniformly drawn cells per update, and as many drawn among the occupied ones.
+    /// Uniformly drawn cells per update after the first, and as many drawn among the occupied ones.
     pub cells_per_update: usize,
 }
 
@@ -47,8 +46,7 @@ impl Default for OccupancyConfig {
             decay: 0.95,
             threshold: 0.01,
             update_every: 16,
-            warmup_steps: 256,
-            cells_per_update: 1 << 17,
+            cells_per_update: 1 << 18,
         }
     }
 }
@@ -249,8 +247,8 @@ impl OccupancyGrid {
     }
 
     /// The cells an update at `step` samples, each with one random point inside it (column-major
-    /// `n × 3` in `positions`): every cell during the warm-up, else `cells_per_update` uniformly drawn
-    /// and as many drawn among the occupied ones.
+    /// `n × 3` in `positions`): every cell at the first update (step 0 also plans one), else
+    /// `cells_per_update` uniformly drawn and as many drawn among the occupied ones.
     pub fn plan_update(
         &self,
         step: u64,
@@ -260,7 +258,7 @@ impl OccupancyGrid {
     ) {
         cells.clear();
         let total = self.cells();
-        if step < self.config.warmup_steps {
+        if step <= self.config.update_every {
             cells.extend(0..total as u32);
         } else {
             let m = self.config.cells_per_update.min(total);

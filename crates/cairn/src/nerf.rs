@@ -30,6 +30,20 @@ pub enum NerfCommand {
     Render(RenderArgs),
     /// Write a GIF of a circle of novel views around the scene.
     Orbit(OrbitArgs),
+    /// Plot mean PSNR against training time from the metrics.json files of `nerf render` runs.
+    Curve(CurveArgs),
+}
+
+#[derive(Args)]
+pub struct CurveArgs {
+    /// metrics.json files (one per rendered checkpoint).
+    #[arg(required = true)]
+    metrics: Vec<PathBuf>,
+    /// The PNG to write.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = "PSNR against training time")]
+    title: String,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -205,6 +219,7 @@ pub fn run(cmd: NerfCommand) -> Result<()> {
         NerfCommand::Train(a) => train(a),
         NerfCommand::Render(a) => render(a),
         NerfCommand::Orbit(a) => orbit(a),
+        NerfCommand::Curve(a) => curve(a),
     }
 }
 
@@ -588,6 +603,34 @@ fn train_model<F: Field>(
         elapsed / 60.0,
         ckpt_path.display()
     );
+    Ok(())
+}
+
+/// One point per metrics file: (training minutes, mean PSNR), sorted by time.
+fn curve(args: CurveArgs) -> Result<()> {
+    let mut points = Vec::with_capacity(args.metrics.len());
+    for path in &args.metrics {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+        let field = |k: &str| {
+            v.get(k)
+                .and_then(|x| x.as_f64())
+                .with_context(|| format!("{}: no number `{k}`", path.display()))
+        };
+        points.push((field("checkpoint_seconds")? / 60.0, field("mean_psnr")?));
+    }
+    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let chart = cairn_plot::Chart::new(720, 440)
+        .title(args.title)
+        .x_label("training time (min)")
+        .y_label("mean PSNR (dB)")
+        .line("PSNR", points.clone(), cairn_plot::PALETTE[0])
+        .scatter("", points, cairn_plot::PALETTE[0]);
+    cairn_plot::save_png(&chart.render(), &args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
     Ok(())
 }
 
