@@ -54,5 +54,5 @@ for ck in "$OUT"/snapshots/*.bin "$OUT/checkpoint.bin"; do
     [ "$cams" = "$OUT/test_subset.json" ] && metrics+=("$dest/metrics.json")
   done
 done
-"$BIN" nerf curve "${metrics[@]}" --out "$OUT/curve.png" --title "lego 800x800, mean PSNR of every ${EVAL_EVERY}th test view"
+"$BIN" nerf curve "${metrics[@]}" --out "$OUT/curve.png" --title "lego 800x800, every ${EVAL_EVERY}th test view"
 [ -f "$OUT/orbit.gif" ] || "$BIN" nerf orbit --checkpoint "$OUT/checkpoint.bin" --out "$OUT/orbit.gif" --frames 24 --size 200

@@ -65,6 +65,22 @@ pub struct HashGrid {
     num_entries: usize,
 }
 
+/// Samples whose corners are found (and their entries prefetched) before any is read.
+const BLOCK: usize = 16;
+
+/// Asks for the cache line holding `p` (a hint: no effect on results, none on other targets).
+#[inline(always)]
+fn prefetch(p: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults, whatever the address; SSE is part of x86_64.
+    #[allow(unused_unsafe)]
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 const PRIME_Y: u32 = 2_654_435_761;
 const PRIME_Z: u32 = 805_459_861;
 
@@ -223,17 +239,32 @@ impl HashGrid {
             if f == 2 {
                 // Instant-NGP's two features: both from one 8-byte entry per corner.
                 let (o0, o1) = out[2 * l * n..(2 * l + 2) * n].split_at_mut(n);
-                for i in 0..n {
-                    let p = [positions[i], positions[n + i], positions[2 * n + i]];
-                    let (idx, w) = Self::corners(level, p);
-                    let (mut a0, mut a1) = (0.0f32, 0.0f32);
-                    for c in 0..8 {
-                        let e = &params[2 * idx[c]..2 * idx[c] + 2];
-                        a0 += w[c] * e[0];
-                        a1 += w[c] * e[1];
+                // In blocks: all corners of a block first, their entries prefetched, then the reads,
+                // so that many table reads are in flight at once (the table lives in L2/L3).
+                let mut idx = [[0usize; 8]; BLOCK];
+                let mut w = [[0f32; 8]; BLOCK];
+                let mut i0 = 0;
+                while i0 < n {
+                    let m = BLOCK.min(n - i0);
+                    for k in 0..m {
+                        let i = i0 + k;
+                        let p = [positions[i], positions[n + i], positions[2 * n + i]];
+                        (idx[k], w[k]) = Self::corners(level, p);
+                        for &e in &idx[k] {
+                            prefetch(params.as_ptr().wrapping_add(2 * e));
+                        }
                     }
-                    o0[i] = a0;
-                    o1[i] = a1;
+                    for k in 0..m {
+                        let (mut a0, mut a1) = (0.0f32, 0.0f32);
+                        for c in 0..8 {
+                            let e = &params[2 * idx[k][c]..2 * idx[k][c] + 2];
+                            a0 += w[k][c] * e[0];
+                            a1 += w[k][c] * e[1];
+                        }
+                        o0[i0 + k] = a0;
+                        o1[i0 + k] = a1;
+                    }
+                    i0 += m;
                 }
                 continue;
             }
@@ -259,18 +290,28 @@ impl HashGrid {
         for (l, level) in self.levels.iter().enumerate() {
             if f == 2 {
                 let (g0, g1) = d_out[2 * l * n..(2 * l + 2) * n].split_at(n);
-                for i in 0..n {
-                    let (d0, d1) = (g0[i], g1[i]);
-                    if d0 == 0.0 && d1 == 0.0 {
-                        continue;
+                let mut idx = [[0usize; 8]; BLOCK];
+                let mut w = [[0f32; 8]; BLOCK];
+                let mut i0 = 0;
+                while i0 < n {
+                    let m = BLOCK.min(n - i0);
+                    for k in 0..m {
+                        let i = i0 + k;
+                        let p = [positions[i], positions[n + i], positions[2 * n + i]];
+                        (idx[k], w[k]) = Self::corners(level, p);
+                        for &e in &idx[k] {
+                            prefetch(grads.as_ptr().wrapping_add(2 * e));
+                        }
                     }
-                    let p = [positions[i], positions[n + i], positions[2 * n + i]];
-                    let (idx, w) = Self::corners(level, p);
-                    for c in 0..8 {
-                        let e = &mut grads[2 * idx[c]..2 * idx[c] + 2];
-                        e[0] += w[c] * d0;
-                        e[1] += w[c] * d1;
+                    for k in 0..m {
+                        let (d0, d1) = (g0[i0 + k], g1[i0 + k]);
+                        for c in 0..8 {
+                            let e = &mut grads[2 * idx[k][c]..2 * idx[k][c] + 2];
+                            e[0] += w[k][c] * d0;
+                            e[1] += w[k][c] * d1;
+                        }
                     }
+                    i0 += m;
                 }
                 continue;
             }

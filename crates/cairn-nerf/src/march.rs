@@ -535,6 +535,7 @@ impl<F: Field> Engine<F> {
         let sse: f64 = self.workers.iter().map(|w| w.sse_fine).sum();
         let rays: u64 = counts.iter().map(|c| c.0).sum();
         let samples: u64 = counts.iter().map(|c| c.1).sum();
+        let marched: u64 = counts.iter().map(|c| c.2).sum();
         let denom = 3.0 * rays.max(1) as f64;
         let mut grads: Vec<&mut [f32]> =
             self.workers.iter_mut().map(|w| &mut w.grads[..]).collect();
@@ -549,6 +550,7 @@ impl<F: Field> Engine<F> {
             psnr: psnr_from_mse(sse / denom),
             samples,
             rays,
+            marched,
         }
     }
 

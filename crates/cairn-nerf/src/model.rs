@@ -222,6 +222,13 @@ impl NerfModel<HashField> {
         if let Some(b) = config.scene_bound {
             field.bound = b;
         }
+        if config.sampler == SamplerKind::Occupancy {
+            // The field covers the occupancy grid's outermost cascade, with its finest level as fine
+            // there as it would be in the innermost (Instant-NGP scales it by the scene's size).
+            let scale = 1u32 << (config.occupancy.cascades.clamp(1, 8) - 1);
+            field.bound *= scale as f32;
+            field.grid.finest_resolution = field.grid.finest_resolution.saturating_mul(scale);
+        }
         let coarse = HashField::new(field.clone())?;
         let fine = HashField::new(field)?;
         Ok(Self::new(config, coarse, fine))
@@ -716,6 +723,8 @@ pub struct StepStats {
     pub samples: u64,
     /// Rays trained on.
     pub rays: u64,
+    /// Densities evaluated while marching to find where rays end (occupancy sampler; 0 otherwise).
+    pub marched: u64,
 }
 
 /// A model with its optimiser and one worker per core.
@@ -850,6 +859,7 @@ impl<F: Field> Engine<F> {
             psnr: psnr_from_mse(sse_f / denom),
             samples: (b * self.model.samples_per_ray()) as u64,
             rays: b as u64,
+            marched: 0,
         }
     }
 

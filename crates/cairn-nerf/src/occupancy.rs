@@ -18,8 +18,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::NerfError;
 
-/// Settings of the grid and of its updates; the defaults are Instant-NGP's, except `cells_per_update`
-/// (half of theirs: a CPU evaluates densities far more slowly than the samples it trains on).
+/// Settings of the grid and of its updates; the defaults are Instant-NGP's, except `cells_per_update`:
+/// Instant-NGP samples 2 × 2^18 cells per update for steps of 2^18 samples; Cairn keeps that ratio of
+/// grid work to training work for its steps of 2^16 samples (2 × 2^16).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct OccupancyConfig {
@@ -46,7 +47,7 @@ impl Default for OccupancyConfig {
             decay: 0.95,
             threshold: 0.01,
             update_every: 16,
-            cells_per_update: 1 << 18,
+            cells_per_update: 1 << 16,
         }
     }
 }

@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
 use cairn_nerf::{
-    Engine, Field, HashFieldConfig, HashGridConfig, NerfConfig, NerfModel, Rays, VanillaConfig,
-    camera_rays, look_at, metrics,
+    Engine, Field, HashFieldConfig, HashGridConfig, MarchConfig, NerfConfig, NerfModel,
+    OccupancyConfig, Rays, SamplerKind, VanillaConfig, camera_rays, look_at, metrics,
 };
 
 const RADIUS: f32 = 0.7;
@@ -161,8 +161,8 @@ fn procedural_sphere_trains_to_psnr_threshold() {
     assert_eq!(again.model.params, third.model.params);
 }
 
-#[test]
-fn procedural_sphere_trains_with_the_hash_grid_field() {
+/// The hash-grid field of the sphere test, small enough for a unit test.
+fn hash_config() -> NerfConfig {
     let mut cfg = config();
     cfg.model = "hash".into();
     cfg.hash = HashFieldConfig {
@@ -180,6 +180,12 @@ fn procedural_sphere_trains_with_the_hash_grid_field() {
     cfg.adam.lr = 1e-2;
     cfg.adam.beta2 = 0.99;
     cfg.adam.eps = 1e-15;
+    cfg
+}
+
+#[test]
+fn procedural_sphere_trains_with_the_hash_grid_field() {
+    let cfg = hash_config();
     let scene = Scene::new(&cfg);
     let mut engine = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
     let (psnr, seconds) = scene.train_and_score(&mut engine, 300);
@@ -203,4 +209,78 @@ fn procedural_sphere_trains_with_one_field_for_both_passes() {
     eprintln!("shared field: {psnr:.2} dB");
     // Same threshold as the two-field model in the same 300 steps.
     assert!(psnr > 24.0, "PSNR {psnr:.2} dB");
+}
+
+/// Instant-NGP's sampler: the occupancy grid learns the sphere, so rays stop at its surface and a step's
+/// fixed sample budget spreads over many more rays than the box's full length would allow.
+#[test]
+fn procedural_sphere_trains_with_occupancy_marching() {
+    let cfg = NerfConfig {
+        sampler: SamplerKind::Occupancy,
+        shared_field: true,
+        march: MarchConfig {
+            samples_per_step: 4096,
+            ..MarchConfig::default()
+        },
+        occupancy: OccupancyConfig {
+            resolution: 32,
+            cells_per_update: 4096,
+            ..OccupancyConfig::default()
+        },
+        ..hash_config()
+    };
+    let scene = Scene::new(&cfg);
+    let mut engine = Engine::new(NerfModel::hash(cfg.clone()).unwrap(), 2);
+    let first = engine.train_step(&scene.rays, &scene.colors, Some(&scene.keep));
+    let (psnr, seconds) = scene.train_and_score(&mut engine, 299);
+    let last = engine.train_step(&scene.rays, &scene.colors, Some(&scene.keep));
+    let grid = engine.occupancy.as_ref().unwrap();
+    let occupied = grid.occupied_fraction();
+    eprintln!(
+        "occupancy marching: {psnr:.2} dB after {seconds:.1} s; {} rays at the first step, {} at the \
+         last; {:.1} % of the grid occupied",
+        first.rays,
+        last.rays,
+        100.0 * occupied
+    );
+    assert!(psnr > 28.0, "PSNR {psnr:.2} dB");
+    // The budget is met (to within the last ray's samples) whatever the rays' lengths.
+    for st in [first, last] {
+        assert!(
+            st.samples >= 4096 && st.samples < 4096 + 2 * 1024,
+            "{} samples",
+            st.samples
+        );
+    }
+    // An untrained grid is all occupied: rays cross the whole box. Trained, they stop at the sphere.
+    assert!(
+        last.rays > 4 * first.rays,
+        "{} vs {} rays",
+        last.rays,
+        first.rays
+    );
+    // The sphere fills 18 % of the box [-1, 1]³; the grid keeps at most that and a shell.
+    assert!(occupied < 0.4, "{:.1} % occupied", 100.0 * occupied);
+    // Cells just inside the seen surface stay, empty space goes.
+    for (p, want) in [
+        ([RADIUS - 0.05, 0.0, 0.0], true),
+        ([0.0, 0.05 - RADIUS, 0.0], true),
+        ([0.95, 0.0, 0.0], false),
+        ([0.0, -0.9, 0.1], false),
+    ] {
+        assert_eq!(grid.occupied(p), want, "at {p:?}");
+    }
+
+    // A checkpoint's grid restores the same renders.
+    let mut again = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
+    again.model.params = engine.model.params.clone();
+    again
+        .occupancy
+        .as_mut()
+        .unwrap()
+        .set_values(grid.values())
+        .unwrap();
+    let a: Vec<_> = engine.render(&scene.test_rays);
+    let b: Vec<_> = again.render(&scene.test_rays);
+    assert_eq!(a, b);
 }

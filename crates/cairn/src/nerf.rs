@@ -201,17 +201,106 @@ pub struct OrbitArgs {
     /// Image width and height in pixels.
     #[arg(long, default_value_t = 100)]
     size: u32,
-    /// Horizontal field of view.
-    #[arg(long, default_value_t = 39.6)]
-    fov_deg: f64,
-    /// Distance of the cameras from the origin.
-    #[arg(long, default_value_t = 4.0)]
-    radius: f64,
-    /// Height of the circle above the horizon (world +z up).
-    #[arg(long, default_value_t = 30.0)]
-    elevation_deg: f64,
+    /// Horizontal field of view (default: the data's first camera's with `--data`, else 39.6°).
+    #[arg(long)]
+    fov_deg: Option<f64>,
+    /// Distance of the cameras from the centre (default: the training cameras' mean with `--data`,
+    /// else 4).
+    #[arg(long)]
+    radius: Option<f64>,
+    /// Height of the circle above the horizon (default: the training cameras' mean with `--data`,
+    /// else 30°).
+    #[arg(long)]
+    elevation_deg: Option<f64>,
+    /// Circle where the training cameras are: around the point their optical axes pass nearest, about
+    /// their mean up direction, from the first camera's side (without it: around the origin, +z up).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    format: Option<Format>,
     #[arg(long)]
     threads: Option<usize>,
+}
+
+/// Where an orbit circles: its centre, up axis, the direction of its first view (horizontal, from the
+/// centre), and the data's radius, elevation and horizontal field of view when known.
+struct Circle {
+    center: Vector3<f64>,
+    up: Vector3<f64>,
+    start: Vector3<f64>,
+    radius: f64,
+    elevation_deg: f64,
+    fov_deg: f64,
+}
+
+impl Circle {
+    /// Lego's defaults: around the origin, +z up.
+    fn default_circle() -> Self {
+        Self {
+            center: Vector3::zeros(),
+            up: Vector3::z(),
+            start: Vector3::x(),
+            radius: 4.0,
+            elevation_deg: 30.0,
+            fov_deg: 39.6,
+        }
+    }
+
+    /// The circle of a dataset's cameras.
+    fn of_cameras(images: &[PosedImage]) -> Result<Self> {
+        let first = images.first().context("the dataset has no cameras")?;
+        let world_from_cam: Vec<_> = images
+            .iter()
+            .map(|im| im.cam_from_world.rotation.inverse())
+            .collect();
+        let centers: Vec<Vector3<f64>> =
+            images.iter().map(|im| im.cam_from_world.center()).collect();
+        // Camera y points down.
+        let up = world_from_cam
+            .iter()
+            .map(|r| -(r * Vector3::y()))
+            .sum::<Vector3<f64>>()
+            .try_normalize(1e-9)
+            .context("the cameras' up directions cancel out")?;
+        // The point nearest every optical axis (least squares); the cameras' mean for parallel axes.
+        let mut a = cairn_core::Matrix3::zeros();
+        let mut b = Vector3::zeros();
+        for (r, c) in world_from_cam.iter().zip(&centers) {
+            let d = r * Vector3::z();
+            let p = cairn_core::Matrix3::identity() - d * d.transpose();
+            a += p;
+            b += p * c;
+        }
+        let mean = centers.iter().sum::<Vector3<f64>>() / centers.len() as f64;
+        let center = match a.try_inverse() {
+            Some(inv) if a.determinant() > 1e-3 * centers.len().pow(3) as f64 => inv * b,
+            _ => mean,
+        };
+        let n = centers.len() as f64;
+        let radius = centers.iter().map(|c| (c - center).norm()).sum::<f64>() / n;
+        let elevation_deg = centers
+            .iter()
+            .map(|c| {
+                let v = (c - center).normalize();
+                v.dot(&up).clamp(-1.0, 1.0).asin().to_degrees()
+            })
+            .sum::<f64>()
+            / n;
+        let first_dir = centers[0] - center;
+        let start = (first_dir - up * up.dot(&first_dir))
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| up.cross(&Vector3::x()).normalize());
+        let fx = first.camera.params.first().copied().unwrap_or(1.0);
+        let fov_deg = 2.0 * (0.5 * first.camera.width as f64 / fx).atan().to_degrees();
+        Ok(Self {
+            center,
+            up,
+            start,
+            radius,
+            elevation_deg,
+            fov_deg,
+        })
+    }
 }
 
 pub fn run(cmd: NerfCommand) -> Result<()> {
@@ -464,12 +553,18 @@ fn train_model<F: Field>(
     if rays.is_empty() {
         bail!("no training ray crosses the scene");
     }
+    let sampling = match &engine.occupancy {
+        Some(g) => format!(
+            "{} samples per step marched through a {}³ × {} occupancy grid",
+            cfg.march.samples_per_step, g.config.resolution, g.config.cascades
+        ),
+        None => format!("{} samples per ray", engine.model.samples_per_ray()),
+    };
     eprintln!(
-        "{} training images, {} rays, {} parameters, {} samples per ray, {} threads; loaded in {:.1} s",
+        "{} training images, {} rays, {} parameters, {sampling}, {} threads; loaded in {:.1} s",
         n_images,
         rays.len(),
         engine.model.num_params(),
-        engine.model.samples_per_ray(),
         threads(args.threads),
         t_load.elapsed().as_secs_f64()
     );
@@ -791,8 +886,22 @@ fn render_model<F: Field>(args: RenderArgs, ck: Checkpoint, build: Build<F>) -> 
 
 fn orbit_model<F: Field>(args: OrbitArgs, ck: Checkpoint, build: Build<F>) -> Result<()> {
     let (mut engine, _) = engine_from(ck, &args.checkpoint, args.threads, build)?;
+    let circle = match &args.data {
+        Some(dir) => {
+            let opts = LoadOptions {
+                images: ImagePolicy::Skip,
+                default_size: Some((800, 800)),
+                ..LoadOptions::default()
+            };
+            let (mut all, held_out) = load_split(dir, args.format, opts, 1)?;
+            all.images.extend(held_out);
+            Circle::of_cameras(&all.images)?
+        }
+        None => Circle::default_circle(),
+    };
     let s = args.size.max(1);
-    let f = 0.5 * s as f64 / (0.5 * args.fov_deg.to_radians()).tan();
+    let fov = args.fov_deg.unwrap_or(circle.fov_deg);
+    let f = 0.5 * s as f64 / (0.5 * fov.to_radians()).tan();
     let camera = Camera::new(
         CameraId(1),
         CameraModel::Pinhole,
@@ -805,13 +914,20 @@ fn orbit_model<F: Field>(args: OrbitArgs, ck: Checkpoint, build: Build<F>) -> Re
     let mut enc = gif::Encoder::new(std::io::BufWriter::new(file), s as u16, s as u16, &[])
         .context("GIF encoder")?;
     enc.set_repeat(gif::Repeat::Infinite)?;
-    let el = args.elevation_deg.to_radians();
+    let el = args
+        .elevation_deg
+        .unwrap_or(circle.elevation_deg)
+        .to_radians();
+    let radius = args.radius.unwrap_or(circle.radius);
+    let (e1, up) = (circle.start, circle.up);
+    let e2 = up.cross(&e1);
     let bar = ProgressBar::new(args.frames as u64);
     for k in 0..args.frames {
         let az = 2.0 * std::f64::consts::PI * k as f64 / args.frames as f64;
-        let c = args.radius * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
-        let pose = look_at(&c, &Vector3::zeros(), &Vector3::z())
-            .context("orbit camera looks along the up axis")?;
+        let c =
+            circle.center + radius * (el.cos() * (az.cos() * e1 + az.sin() * e2) + el.sin() * up);
+        let pose =
+            look_at(&c, &circle.center, &up).context("orbit camera looks along the up axis")?;
         let img = render_camera(&mut engine, &camera, &pose);
         let bytes: Vec<u8> = img
             .iter()

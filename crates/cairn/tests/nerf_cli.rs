@@ -124,13 +124,62 @@ fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("hash");
-    let o = train(&lego, &out, "hash", "2", &[]);
+    let budget = ["--samples-per-step", "4096"];
+    let o = train(&lego, &out, "hash", "2", &budget);
     assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("4096 samples per step marched through a 128³ × 1 occupancy grid"),
+        "{}",
+        text(&o)
+    );
     let cfg = std::fs::read_to_string(out.join("config.json")).unwrap();
-    assert!(cfg.contains("\"model\": \"hash\""), "{cfg}");
+    for want in [
+        "\"model\": \"hash\"",
+        "\"sampler\": \"occupancy\"",
+        // Lego's PNGs have alpha: each ray trains on a random background.
+        "\"random_background\": true",
+    ] {
+        assert!(cfg.contains(want), "{want} not in {cfg}");
+    }
+    // Resuming restores the occupancy grid with the parameters.
+    let resumed = [&budget[..], &["--resume"]].concat();
+    let o = train(&lego, &out, "hash", "4", &resumed);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("step 4"), "{}", text(&o));
+    let renders = tmp.path().join("renders");
+    let test_views = lego.join("transforms_test.json");
+    let o = render(&out, &renders, &[&"--cameras", &test_views, &"--with-images-only"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(renders.join("metrics.json").is_file());
     let gif = tmp.path().join("orbit.gif");
     let o = orbit(&out, &gif, "1", "8");
     assert!(o.status.success(), "{}", text(&o));
+    // Around the training cameras instead of the origin.
+    let o = cairn(&[
+        &"nerf",
+        &"orbit",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--out",
+        &gif,
+        &"--frames",
+        &"1",
+        &"--size",
+        &"8",
+        &"--data",
+        &lego,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    // The hash field with NeRF's coarse and fine passes instead.
+    let o = train(
+        &lego,
+        &tmp.path().join("hier"),
+        "hash",
+        "2",
+        &["--sampler", "hierarchical"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("24 samples per ray"), "{}", text(&o));
 }
 
 /// `--shared-field`: one field's parameters, 8 + 8 evaluations per ray; a resumed run must say it again,
