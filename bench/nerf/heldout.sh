@@ -19,9 +19,10 @@ mkdir -p "$OUT"
 
 case "$SCENE" in
   fern)
-    SRC=$DATA/llff-fern; FORMAT=llff ;;
+    # The shared fern keeps only images_8 (504x378), which the LLFF reader takes for downscale 8.
+    SRC=$DATA/llff-fern; FORMAT=llff; TRAIN_ARGS=(--downscale 8) ;;
   temple)
-    SRC=$OUT/sfm; FORMAT=colmap
+    SRC=$OUT/sfm; FORMAT=colmap; TRAIN_ARGS=()
     if [ ! -f "$SRC/report/summary.json" ]; then
       /usr/bin/time -f "reconstruct: %e s, %M KiB" "$BIN" reconstruct --images "$DATA/middlebury-templeRing" --out "$SRC"
     fi ;;
@@ -30,7 +31,8 @@ esac
 
 if [ ! -f "$OUT/nerf/checkpoint.bin" ]; then
   /usr/bin/time -f "train: %e s, %M KiB" "$BIN" nerf train --data "$SRC" --format "$FORMAT" --holdout-every 8 \
-    --out "$OUT/nerf" --time-budget-min "$BUDGET" --lr-decay-steps "${LR_DECAY_STEPS:-4000}" --val-every 0 --ckpt-every 500
+    --out "$OUT/nerf" --time-budget-min "$BUDGET" --lr-decay-steps "${LR_DECAY_STEPS:-4000}" --val-every 0 --ckpt-every 500 \
+    "${TRAIN_ARGS[@]}"
 fi
 "$BIN" nerf render --checkpoint "$OUT/nerf/checkpoint.bin" --data "$SRC" --format "$FORMAT" --holdout-every 8 \
   --out "$OUT/heldout"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # NeRF on lego at 100x100 (downscale 8) on this machine's cores, the vanilla field (course preset) or, with
-# MODEL=hash, the hash-grid field:
+# MODEL=hash, the hash-grid field, both with NeRF's coarse + fine sampling (bench/nerf/lego_full.sh measures
+# the default, occupancy-grid marching, at full resolution):
 # trains for a wall-clock budget, keeping a checkpoint snapshot every few minutes, then renders the test
 # views for each snapshot (PSNR/SSIM versus training time) and writes an orbit GIF of the final model.
 #
@@ -22,7 +23,7 @@ MODEL=${MODEL:-vanilla}
 if [ "$MODEL" = hash ]; then
   # Instant-NGP's learning rate (the CLI's default for hash), decaying slowly over the short budget.
   # Two fields: one shared by both passes trained worse here (BENCHMARKS.md), so SHARED defaults to 0.
-  FIELD_ARGS=(--model hash --batch-rays 1024 --lr-decay-steps 20000)
+  FIELD_ARGS=(--model hash --sampler hierarchical --batch-rays 1024 --lr-decay-steps 20000)
   [ "${SHARED:-0}" = 1 ] && FIELD_ARGS+=(--shared-field)
 else
   # One field for both passes (SHARED=0: the paper's two) and a larger step than the paper's 5e-4,
@@ -39,17 +40,8 @@ if [ ! -f "$OUT/checkpoint.bin" ] || [ -n "${RESUME:-}" ]; then
     --time-budget-min "$BUDGET" ${RESUME:+--resume}
 fi
 
-# A transforms file with every EVAL_EVERY-th of the test views that have images.
-python3 - "$DATA" "$OUT" "$EVAL_EVERY" <<'PY'
-import json, os, sys
-data, out, every = sys.argv[1], sys.argv[2], int(sys.argv[3])
-t = json.load(open(os.path.join(data, "transforms_test.json")))
-have = [f for f in t["frames"] if os.path.exists(os.path.join(data, f["file_path"].lstrip("./") + ".png"))]
-for f in have:
-    f["file_path"] = os.path.join(data, f["file_path"].lstrip("./"))
-json.dump(dict(t, frames=have), open(os.path.join(out, "test_all.json"), "w"))
-json.dump(dict(t, frames=have[::every]), open(os.path.join(out, "test_subset.json"), "w"))
-PY
+# Transforms files with all the test views that have images, and every EVAL_EVERY-th of them.
+python3 "$ROOT/bench/nerf/test_views.py" "$DATA" "$OUT" "$EVAL_EVERY"
 
 echo "checkpoint,step,train_s,views,mean_psnr,mean_ssim"
 for ck in "$OUT"/snapshots/*.bin "$OUT/checkpoint.bin"; do

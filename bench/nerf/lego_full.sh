@@ -27,16 +27,7 @@ if [ ! -f "$OUT/checkpoint.bin" ] || [ -n "${RESUME:-}" ]; then
   grep -E "Maximum resident|Elapsed" "$OUT.time" || true
 fi
 
-python3 - "$DATA" "$OUT" "$EVAL_EVERY" <<'PY'
-import json, os, sys
-data, out, every = sys.argv[1], sys.argv[2], int(sys.argv[3])
-t = json.load(open(os.path.join(data, "transforms_test.json")))
-have = [f for f in t["frames"] if os.path.exists(os.path.join(data, f["file_path"].lstrip("./") + ".png"))]
-for f in have:
-    f["file_path"] = os.path.join(data, f["file_path"].lstrip("./"))
-json.dump(dict(t, frames=have), open(os.path.join(out, "test_all.json"), "w"))
-json.dump(dict(t, frames=have[::every]), open(os.path.join(out, "test_subset.json"), "w"))
-PY
+python3 "$ROOT/bench/nerf/test_views.py" "$DATA" "$OUT" "$EVAL_EVERY"
 
 # The snapshot taken nearest after 10 minutes is scored on all test views too (the issue's first goal).
 ten=$(ls "$OUT"/snapshots/*.bin 2>/dev/null | awk -F_ '{s=$NF; sub(/s\.bin$/,"",s); if (s+0 >= 600 && !f) {print; f=1}}' || true)

@@ -230,6 +230,27 @@ impl HashGrid {
         (idx, w)
     }
 
+    /// The corners and weights of samples `block` (of `n` column-major positions) at `level`, with the
+    /// two-feature entries of `table` they address prefetched.
+    #[inline(always)]
+    fn block_corners(
+        level: &Level,
+        positions: &[f32],
+        n: usize,
+        block: std::ops::Range<usize>,
+        table: &[f32],
+        idx: &mut [[usize; 8]; BLOCK],
+        w: &mut [[f32; 8]; BLOCK],
+    ) {
+        for (k, i) in block.enumerate() {
+            let p = [positions[i], positions[n + i], positions[2 * n + i]];
+            (idx[k], w[k]) = Self::corners(level, p);
+            for &e in &idx[k] {
+                prefetch(table.as_ptr().wrapping_add(2 * e));
+            }
+        }
+    }
+
     /// Encodes `n` positions (column-major `n × 3`, unit cube) into `out` (column-major `n × dim`).
     pub fn encode(&self, params: &[f32], positions: &[f32], n: usize, out: &mut [f32]) {
         let f = self.config.features_per_level;
@@ -246,14 +267,7 @@ impl HashGrid {
                 let mut i0 = 0;
                 while i0 < n {
                     let m = BLOCK.min(n - i0);
-                    for k in 0..m {
-                        let i = i0 + k;
-                        let p = [positions[i], positions[n + i], positions[2 * n + i]];
-                        (idx[k], w[k]) = Self::corners(level, p);
-                        for &e in &idx[k] {
-                            prefetch(params.as_ptr().wrapping_add(2 * e));
-                        }
-                    }
+                    Self::block_corners(level, positions, n, i0..i0 + m, params, &mut idx, &mut w);
                     for k in 0..m {
                         let (mut a0, mut a1) = (0.0f32, 0.0f32);
                         for c in 0..8 {
@@ -295,14 +309,7 @@ impl HashGrid {
                 let mut i0 = 0;
                 while i0 < n {
                     let m = BLOCK.min(n - i0);
-                    for k in 0..m {
-                        let i = i0 + k;
-                        let p = [positions[i], positions[n + i], positions[2 * n + i]];
-                        (idx[k], w[k]) = Self::corners(level, p);
-                        for &e in &idx[k] {
-                            prefetch(grads.as_ptr().wrapping_add(2 * e));
-                        }
-                    }
+                    Self::block_corners(level, positions, n, i0..i0 + m, grads, &mut idx, &mut w);
                     for k in 0..m {
                         let (d0, d1) = (g0[i0 + k], g1[i0 + k]);
                         for c in 0..8 {

@@ -135,6 +135,12 @@ impl MarchBufs {
         n
     }
 
+    /// The field on the first `n` samples of `b_pos`/`b_dir`, into `b_sigma`/`b_rgb`.
+    fn forward<F: Field>(&mut self, field: &F, params: &[f32], ws: &mut F::Workspace, n: usize) {
+        let (pos, dir) = (&self.b_pos, &self.b_dir);
+        field.forward(params, ws, pos, dir, n, &mut self.b_sigma, &mut self.b_rgb);
+    }
+
     fn clear_round(&mut self) {
         self.b_ray.clear();
         self.b_slot.clear();
@@ -325,15 +331,7 @@ impl<F: Field> Worker<F> {
                     }
                 }
             }
-            model.coarse.forward(
-                &model.params,
-                &mut self.cws,
-                &mb.b_pos,
-                &mb.b_dir,
-                n,
-                &mut mb.b_sigma,
-                &mut mb.b_rgb,
-            );
+            mb.forward(&model.coarse, &model.params, &mut self.cws, n);
         }
         let (d0, rest) = mb.d_rgb[..3 * n].split_at_mut(n);
         let (d1, d2) = rest.split_at_mut(n);
@@ -456,15 +454,7 @@ impl<F: Field> Worker<F> {
                 if n == 0 {
                     continue;
                 }
-                model.coarse.forward(
-                    &model.params,
-                    &mut self.cws,
-                    &mb.b_pos,
-                    &mb.b_dir,
-                    n,
-                    &mut mb.b_sigma,
-                    &mut mb.b_rgb,
-                );
+                mb.forward(&model.coarse, &model.params, &mut self.cws, n);
                 for j in 0..n {
                     let r = mb.b_ray[j] as usize;
                     if mb.g_state[r] == State::Opaque {

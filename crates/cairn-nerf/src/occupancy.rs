@@ -7,9 +7,10 @@
 //! that holds it. Each cell keeps the optical thickness `σ · Δt_k` of its latest density samples
 //! (`Δt_k = 2^k · Δt_min`, the cascade's smallest step): an update decays every cell by `decay` and
 //! raises the sampled ones to their new value; a cell is occupied while its value exceeds
-//! `min(threshold, mean)`. The first update samples every cell; later ones a random share of all cells
-//! and as many of the occupied ones (Instant-NGP samples every cell during its first 256 steps, which on
-//! a CPU would cost more than the training it serves).
+//! `min(threshold, mean)`. During the warm-up every update samples every cell (a young field's density is
+//! nearly uniform, so about half the cells fall below the mean by chance, and a cell wrongly emptied gets
+//! no training; without the warm-up those cells showed as square holes in templeRing's renders); after it,
+//! a random share of all cells and as many of the occupied ones.
 //!
 //! Cells are indexed `k·res³ + x + res·(y + res·z)`.
 
@@ -18,9 +19,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::NerfError;
 
-/// Settings of the grid and of its updates; the defaults are Instant-NGP's, except `cells_per_update`:
-/// Instant-NGP samples 2 × 2^18 cells per update for steps of 2^18 samples; Cairn keeps that ratio of
-/// grid work to training work for its steps of 2^16 samples (2 × 2^16).
+/// Settings of the grid and of its updates; the defaults are Instant-NGP's, except `cells_per_update`
+/// (2^17, half of Instant-NGP's 2^18: a CPU evaluates densities far more slowly than the samples it trains
+/// on, and Cairn's steps are a quarter of Instant-NGP's 2^18 samples).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct OccupancyConfig {
@@ -35,7 +36,9 @@ pub struct OccupancyConfig {
     pub threshold: f32,
     /// Training steps between updates (16).
     pub update_every: u64,
-    /// Uniformly drawn cells per update after the first, and as many drawn among the occupied ones.
+    /// Steps during which every update samples every cell (256).
+    pub warmup_steps: u64,
+    /// After the warm-up: uniformly drawn cells per update, and as many drawn among the occupied ones.
     pub cells_per_update: usize,
 }
 
@@ -47,7 +50,8 @@ impl Default for OccupancyConfig {
             decay: 0.95,
             threshold: 0.01,
             update_every: 16,
-            cells_per_update: 1 << 16,
+            warmup_steps: 256,
+            cells_per_update: 1 << 17,
         }
     }
 }
@@ -248,8 +252,8 @@ impl OccupancyGrid {
     }
 
     /// The cells an update at `step` samples, each with one random point inside it (column-major
-    /// `n × 3` in `positions`): every cell at the first update (step 0 also plans one), else
-    /// `cells_per_update` uniformly drawn and as many drawn among the occupied ones.
+    /// `n × 3` in `positions`): every cell during the warm-up, else `cells_per_update` uniformly drawn
+    /// and as many drawn among the occupied ones.
     pub fn plan_update(
         &self,
         step: u64,
@@ -259,7 +263,7 @@ impl OccupancyGrid {
     ) {
         cells.clear();
         let total = self.cells();
-        if step <= self.config.update_every {
+        if step < self.config.warmup_steps {
             cells.extend(0..total as u32);
         } else {
             let m = self.config.cells_per_update.min(total);

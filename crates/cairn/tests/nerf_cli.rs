@@ -42,20 +42,29 @@ fn train(data: &Path, out: &Path, model: &str, steps: &str, extra: &[&str]) -> O
     cairn(&args)
 }
 
-/// `cairn nerf orbit` of the checkpoint in `out` into `gif`.
-fn orbit(out: &Path, gif: &Path, frames: &str, size: &str) -> Output {
-    cairn(&[
+/// `cairn nerf orbit` of the checkpoint in `out` into `gif`, with the options in `extra`.
+fn orbit(
+    out: &Path,
+    gif: &Path,
+    frames: &str,
+    size: &str,
+    extra: &[&dyn AsRef<std::ffi::OsStr>],
+) -> Output {
+    let ckpt = out.join("checkpoint.bin");
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
         &"nerf",
         &"orbit",
         &"--checkpoint",
-        &out.join("checkpoint.bin"),
+        &ckpt,
         &"--out",
         &gif,
         &"--frames",
         &frames,
         &"--size",
         &size,
-    ])
+    ];
+    args.extend_from_slice(extra);
+    cairn(&args)
 }
 
 /// `cairn nerf render` of the checkpoint in `out` into `dest`, with the cameras and options in `extra`.
@@ -112,7 +121,7 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert!(text(&o).contains("pass --cameras"), "{}", text(&o));
 
     let gif = tmp.path().join("orbit.gif");
-    let o = orbit(&out, &gif, "2", "16");
+    let o = orbit(&out, &gif, "2", "16", &[]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF8"));
 }
@@ -148,27 +157,18 @@ fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
     assert!(text(&o).contains("step 4"), "{}", text(&o));
     let renders = tmp.path().join("renders");
     let test_views = lego.join("transforms_test.json");
-    let o = render(&out, &renders, &[&"--cameras", &test_views, &"--with-images-only"]);
+    let o = render(
+        &out,
+        &renders,
+        &[&"--cameras", &test_views, &"--with-images-only"],
+    );
     assert!(o.status.success(), "{}", text(&o));
     assert!(renders.join("metrics.json").is_file());
     let gif = tmp.path().join("orbit.gif");
-    let o = orbit(&out, &gif, "1", "8");
+    let o = orbit(&out, &gif, "1", "8", &[]);
     assert!(o.status.success(), "{}", text(&o));
     // Around the training cameras instead of the origin.
-    let o = cairn(&[
-        &"nerf",
-        &"orbit",
-        &"--checkpoint",
-        &out.join("checkpoint.bin"),
-        &"--out",
-        &gif,
-        &"--frames",
-        &"1",
-        &"--size",
-        &"8",
-        &"--data",
-        &lego,
-    ]);
+    let o = orbit(&out, &gif, "1", "8", &[&"--data", &lego]);
     assert!(o.status.success(), "{}", text(&o));
     // The hash field with NeRF's coarse and fine passes instead.
     let o = train(
