@@ -6,6 +6,9 @@
 //! column-major `f32` batches, products on faer's f32 GEMM or, where the CPU has AMX, on [`gemm`]'s bf16
 //! tiles with f32 accumulation), [`field`] (the [`Field`] trait and the vanilla
 //! field with the course's and the paper's presets), [`sampler`] (stratified and hierarchical),
+//! [`occupancy`] (Instant-NGP's occupancy grid: cascades, updates, marching through occupied cells; the
+//! engine's marching trainer and renderer, with early ray termination and a fixed sample budget per step,
+//! are in the private `march` module),
 //! [`render`] (volume rendering and its gradient), [`fastmath`] (vectorisable `exp`, `sigmoid`, `softplus`), [`adam`] (the optimiser, its state apart from the
 //! parameters), [`model`] (coarse + fine model and the [`Engine`]: one worker per core, one batch share
 //! each), [`checkpoint`] and [`metrics`].
