@@ -76,6 +76,17 @@ fn render(out: &Path, dest: &Path, extra: &[&dyn AsRef<std::ffi::OsStr>]) -> Out
     cairn(&args)
 }
 
+/// `cairn nerf render` of lego's test views that have images, which must succeed.
+fn render_test_views(lego: &Path, out: &Path, dest: &Path) {
+    let test_views = lego.join("transforms_test.json");
+    let o = render(
+        out,
+        dest,
+        &[&"--cameras", &test_views, &"--with-images-only"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+}
+
 #[test]
 fn train_resume_render_and_orbit_the_vanilla_field() {
     let Some(lego) = dataset("nerf-synthetic-lego") else {
@@ -101,13 +112,7 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert!(t.contains("step 6"), "{t}");
 
     let renders = tmp.path().join("renders");
-    let test_views = lego.join("transforms_test.json");
-    let o = render(
-        &out,
-        &renders,
-        &[&"--cameras", &test_views, &"--with-images-only"],
-    );
-    assert!(o.status.success(), "{}", text(&o));
+    render_test_views(&lego, &out, &renders);
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(renders.join("metrics.json")).unwrap())
             .unwrap();
@@ -156,13 +161,7 @@ fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("step 4"), "{}", text(&o));
     let renders = tmp.path().join("renders");
-    let test_views = lego.join("transforms_test.json");
-    let o = render(
-        &out,
-        &renders,
-        &[&"--cameras", &test_views, &"--with-images-only"],
-    );
-    assert!(o.status.success(), "{}", text(&o));
+    render_test_views(&lego, &out, &renders);
     assert!(renders.join("metrics.json").is_file());
     let gif = tmp.path().join("orbit.gif");
     let o = orbit(&out, &gif, "1", "8", &[]);
