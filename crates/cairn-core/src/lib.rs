@@ -33,6 +33,7 @@
 pub mod camera;
 pub mod error;
 pub mod ids;
+pub mod progress;
 pub mod rigid;
 pub mod rotation;
 pub mod sim3;
@@ -40,6 +41,7 @@ pub mod sim3;
 pub use camera::{Camera, CameraModel};
 pub use error::CoreError;
 pub use ids::{CameraId, ImageId, Point3DId};
+pub use progress::{NoProgress, Progress, Stage};
 pub use rigid::Rigid3;
 pub use sim3::Sim3;
 

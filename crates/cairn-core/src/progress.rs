@@ -1,0 +1,82 @@
+//! Progress of long work, reported by the libraries and drawn by whoever calls them.
+//!
+//! A library stage calls [`Progress::begin`] when it starts, [`Progress::advance_to`] as units of work
+//! finish (from any thread), [`Progress::note`] for a status line worth showing (a NeRF step's PSNR), and
+//! [`Progress::end`] when it is done. The binary draws a bar per stage; tests and the Python package pass
+//! [`NoProgress`]. Reporting never changes what is computed.
+
+use std::fmt;
+
+/// The stages that report progress (what a bar is labelled with).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Stage {
+    /// SIFT extraction, one unit per image.
+    Features,
+    /// Descriptor matching, one unit per pair.
+    Matching,
+    /// Geometric verification, one unit per pair.
+    Verification,
+    /// The incremental mapper, one unit per registered image.
+    Mapping,
+    /// Writing models and reports.
+    Outputs,
+    /// Rendering photos of a synthetic scene (the demo).
+    Rendering,
+    /// Training a radiance field, one unit per step.
+    Training,
+    /// Rendering views of a radiance field, one unit per view or frame.
+    RenderingViews,
+    /// Bundle adjustment, one unit per iteration.
+    BundleAdjustment,
+}
+
+impl Stage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Features => "features",
+            Stage::Matching => "matching",
+            Stage::Verification => "verification",
+            Stage::Mapping => "mapping",
+            Stage::Outputs => "outputs",
+            Stage::Rendering => "rendering",
+            Stage::Training => "training",
+            Stage::RenderingViews => "views",
+            Stage::BundleAdjustment => "bundle adjustment",
+        }
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Receives progress. Every method has an empty default, so a receiver implements what it draws. Calls
+/// come from worker threads too, hence `Sync`.
+pub trait Progress: Sync {
+    /// `stage` starts with `total` units of work (0 when unknown).
+    fn begin(&self, stage: Stage, total: u64) {
+        let _ = (stage, total);
+    }
+    /// `done` units of the current stage are finished (monotone; calls may come from several threads).
+    fn advance_to(&self, done: u64) {
+        let _ = done;
+    }
+    /// The current stage's total changed (known only once work started).
+    fn set_total(&self, total: u64) {
+        let _ = total;
+    }
+    /// A status line about the current stage.
+    fn note(&self, message: &str) {
+        let _ = message;
+    }
+    /// The current stage is finished.
+    fn end(&self) {}
+}
+
+/// Reports nothing.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoProgress;
+
+impl Progress for NoProgress {}
