@@ -17,7 +17,7 @@ IMAGES = ROOT.parent / "shared/data/middlebury-templeRing"
 def main():
     import pycolmap
     out = Path(tempfile.mkdtemp(prefix="cairn-temple-"))
-    subprocess.run(["cargo", "build", "-q", "-p", "cairn-features", "--release", "--example", "colmap_db"],
+    subprocess.run(["cargo", "build", "-q", "-p", "cairn-pipeline", "--release", "--example", "colmap_db"],
                    cwd=ROOT, check=True)
     cairn_db = out / "cairn.db"
     r = subprocess.run([str(TARGET / "release/examples/colmap_db"), str(IMAGES), str(cairn_db)],

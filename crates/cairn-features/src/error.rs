@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use thiserror::Error;
 
-/// What went wrong while reading an image, extracting features, matching, or using the database.
+/// What went wrong while reading an image, extracting features or matching.
 #[derive(Debug, Error)]
 pub enum FeaturesError {
     #[error("{}: cannot read the file: {source}", path.display())]
@@ -29,20 +29,6 @@ pub enum FeaturesError {
     PairList {
         path: PathBuf,
         line: usize,
-        reason: String,
-    },
-    #[error("{}: not a COLMAP database: {reason} (the file is left untouched)", path.display())]
-    NotColmapDatabase { path: PathBuf, reason: String },
-    #[error("database {}: {source}", path.display())]
-    Sqlite {
-        path: PathBuf,
-        #[source]
-        source: rusqlite::Error,
-    },
-    #[error("database {}: {what}: {reason}", path.display())]
-    BadRecord {
-        path: PathBuf,
-        what: String,
         reason: String,
     },
 }

@@ -144,28 +144,55 @@ pub struct Keypoint {
     pub orientation: f32,
 }
 
+/// COLMAP's keypoint as its database stores it: the position and the affine frame `A = [a11 a12; a21 a22]`
+/// that maps the unit circle to the keypoint's region (for SIFT, `scale · R(orientation)`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeatureKeypoint {
+    pub x: f32,
+    pub y: f32,
+    pub a11: f32,
+    pub a12: f32,
+    pub a21: f32,
+    pub a22: f32,
+}
+
+impl FeatureKeypoint {
+    /// A keypoint without a frame (unit scale, no rotation), as COLMAP reads a 2-column keypoint.
+    pub fn at(x: f32, y: f32) -> Self {
+        Self {
+            x,
+            y,
+            a11: 1.0,
+            a12: 0.0,
+            a21: 0.0,
+            a22: 1.0,
+        }
+    }
+}
+
 impl Keypoint {
-    /// COLMAP's 6-column keypoint: `(x, y, a11, a12, a21, a22)` with `A = scale · R(orientation)`.
-    pub fn to_affine(&self) -> [f32; 6] {
+    /// COLMAP's keypoint: `A = scale · R(orientation)`.
+    pub fn to_affine(&self) -> FeatureKeypoint {
         let (s, c) = self.orientation.sin_cos();
-        [
-            self.x,
-            self.y,
-            self.scale * c,
-            -self.scale * s,
-            self.scale * s,
-            self.scale * c,
-        ]
+        FeatureKeypoint {
+            x: self.x,
+            y: self.y,
+            a11: self.scale * c,
+            a12: -self.scale * s,
+            a21: self.scale * s,
+            a22: self.scale * c,
+        }
     }
 
-    /// From COLMAP's 6 columns (the affine frame reduced to scale and orientation).
-    pub fn from_affine(a: &[f32; 6]) -> Self {
-        let scale = (0.5 * ((a[2] * a[5] - a[3] * a[4]).abs())).sqrt() * std::f32::consts::SQRT_2;
+    /// From COLMAP's keypoint (the affine frame reduced to scale and orientation).
+    pub fn from_affine(a: &FeatureKeypoint) -> Self {
+        let scale =
+            (0.5 * ((a.a11 * a.a22 - a.a12 * a.a21).abs())).sqrt() * std::f32::consts::SQRT_2;
         Keypoint {
-            x: a[0],
-            y: a[1],
+            x: a.x,
+            y: a.y,
             scale,
-            orientation: a[4].atan2(a[2]),
+            orientation: a.a21.atan2(a.a11),
         }
     }
 }

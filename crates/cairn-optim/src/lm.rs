@@ -187,6 +187,12 @@ pub fn solve(
     mut on_iteration: impl FnMut(&IterationSummary) + Send,
 ) -> Result<Summary, OptimError> {
     options.validate()?;
+    // The caller's pool is used as it is (the mapper runs hundreds of local solves: a pool per solve
+    // would cost its start-up each time and ignore the caller's thread cap); only an explicit count
+    // different from the current pool's builds one.
+    if options.num_threads == 0 || options.num_threads == rayon::current_num_threads() {
+        return solve_in_pool(problem, options, &mut on_iteration);
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(options.num_threads)
         .build()

@@ -88,7 +88,8 @@ pub struct SolverOptions {
     pub min_relative_decrease: f64,
     pub linear_solver: LinearSolverType,
     pub loss: Loss,
-    /// Worker threads; 0 uses rayon's default (one per core). The result does not depend on it.
+    /// Worker threads; 0 runs in the caller's rayon pool (the global one: all cores unless the program
+    /// capped it). The result does not depend on it.
     pub num_threads: usize,
     /// Conjugate gradients stop at this residual relative to the right-hand side. Default 1e-2: an inexact step is enough for Levenberg-Marquardt, which checks each step against the cost anyway.
     pub pcg_relative_tolerance: f64,

@@ -7,6 +7,7 @@ use cairn_core::{Camera, CameraId, ImageId};
 use nalgebra::Vector2;
 
 use crate::SfmError;
+use crate::verification::PairGeometry;
 
 /// One image: its camera, keypoints in pixels (Cairn's convention) and optionally their colours.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,16 +21,15 @@ pub struct InputImage {
 }
 
 /// The matches of one image pair: `(keypoint in a, keypoint in b)`. Putative matches may hold outliers:
-/// the mapper verifies such a pair geometrically first.
+/// the mapper verifies such a pair geometrically first ([`crate::verify_pair`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PairInput {
     pub image_a: ImageId,
     pub image_b: ImageId,
     pub matches: Vec<(u32, u32)>,
-    /// The matches are already the inliers of a geometric verification (a feature database's
-    /// `two_view_geometries`): the mapper takes them all, and estimates the pair's two-view geometry
-    /// only if it needs its relative pose, as an initial-pair candidate.
-    pub verified: bool,
+    /// The pair's verified geometry (a feature database's `two_view_geometries`): `matches` are its
+    /// inliers, which the mapper takes as they are, with the geometry's configuration and pose.
+    pub geometry: Option<PairGeometry>,
 }
 
 /// The mapper's input, independent of where the matches come from (a course match file, a feature

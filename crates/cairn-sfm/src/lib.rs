@@ -3,7 +3,8 @@
 //! From cameras (known intrinsics), keypoints per image and putative matches per image pair
 //! ([`MatchGraph`]) to registered images, a sparse cloud and its tracks ([`cairn_scene::Reconstruction`]):
 //!
-//! 1. every pair is verified geometrically ([`cairn_geometry::two_view_geometry`]: E, F and H by RANSAC);
+//! 1. every pair is verified geometrically ([`verify_pair`]: E, F and H by RANSAC), unless it comes with
+//!    its verified geometry ([`PairGeometry`], e.g. from a database), which is used as it is;
 //! 2. the inliers of the verified pairs make the correspondence graph, whose connected components are the
 //!    tracks; a match that would join two keypoints of one image into a track is refused (the track is
 //!    split at its weakest link, since the best-supported pairs are joined first);
@@ -22,7 +23,7 @@
 //! Intrinsics are held constant, or refined by global bundle adjustment ([`MapperOptions::refine_intrinsics`]);
 //! [`Mapper::run_models`] builds one model per group of connected images. Pairs or images that cannot be used are reported in the
 //! [`SfmSummary`], never an error: the run returns the model it could build. Every RANSAC seed derives
-//! from [`MapperOptions::seed`], and nothing iterates a hash map where order matters: the same input and
+//! from [`MapperOptions::seed`] (a pair's from the seed and its image ids, [`pair_seed`]), and nothing iterates a hash map where order matters: the same input and
 //! seed give the same model.
 
 mod error;
@@ -30,6 +31,7 @@ mod input;
 mod mapper;
 mod options;
 mod summary;
+mod verification;
 
 pub use cairn_optim::IntrinsicsGroups;
 pub use error::SfmError;
@@ -38,4 +40,7 @@ pub use mapper::{InitialPairReport, Mapper, MapperOutput, VerifiedPair};
 pub use options::MapperOptions;
 pub use summary::{
     BaReport, ImageFailure, InitialPairAttempt, PairReport, PhaseSeconds, SfmSummary,
+};
+pub use verification::{
+    InlierCounts, PairGeometry, PairKeypoints, pair_pose, pair_seed, verify_pair,
 };

@@ -4,11 +4,10 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::Instant;
 
-use cairn_core::{Camera, CameraId, ImageId, Point3DId, Rigid3};
+use cairn_core::{Camera, CameraId, ImageId, NoProgress, Point3DId, Progress, Rigid3, Stage};
 use cairn_geometry::{
     AbsolutePoseEstimator, PoseRefineOptions, Ransac, RansacOptions, TwoViewConfiguration,
-    TwoViewGeometry, refine_pose, triangulate_dlt, triangulate_nonlinear, triangulation_angle_rad,
-    two_view_geometry,
+    refine_pose, triangulate_dlt, triangulate_nonlinear, triangulation_angle_rad,
 };
 use cairn_optim::{BundleProblem, IntrinsicsGroups, Loss, SolverOptions, solve};
 use cairn_scene::{Image, Reconstruction, TrackElement};
@@ -20,6 +19,7 @@ use crate::input::{MatchGraph, Node, Tracks};
 use crate::summary::{
     BaReport, ImageFailure, InitialPairAttempt, PairReport, PhaseSeconds, SfmSummary,
 };
+use crate::verification::{PairGeometry, PairKeypoints, pair_pose, verify_pair};
 use crate::{MapperOptions, SfmError};
 
 /// The geometric verification of one input pair.
@@ -32,7 +32,7 @@ pub struct VerifiedPair {
     /// One flag per match (all false when not verified).
     pub inlier_mask: Vec<bool>,
     /// `None` when the pair had too few matches to try.
-    pub geometry: Option<TwoViewGeometry>,
+    pub geometry: Option<PairGeometry>,
     /// Whether the inliers entered the tracks.
     pub used: bool,
     pub note: Option<String>,
@@ -62,6 +62,18 @@ pub struct MapperOutput {
     pub errors_after_final_ba_px: Vec<f64>,
 }
 
+/// Forwards a model's registrations as counts over all models.
+struct Offset<'a> {
+    progress: &'a dyn Progress,
+    offset: usize,
+}
+
+impl Progress for Offset<'_> {
+    fn advance_to(&self, done: u64) {
+        self.progress.advance_to(done + self.offset as u64);
+    }
+}
+
 /// The incremental mapper, with validated options.
 #[derive(Clone, Debug)]
 pub struct Mapper {
@@ -87,10 +99,22 @@ impl Mapper {
         input: &MatchGraph,
         max_models: usize,
     ) -> Result<Vec<MapperOutput>, SfmError> {
+        self.run_models_reporting(input, max_models, &NoProgress)
+    }
+
+    /// [`Mapper::run_models`], reporting [`Stage::Mapping`] with one unit per registered image.
+    pub fn run_models_reporting(
+        &self,
+        input: &MatchGraph,
+        max_models: usize,
+        progress: &dyn Progress,
+    ) -> Result<Vec<MapperOutput>, SfmError> {
+        progress.begin(Stage::Mapping, input.images.len() as u64);
         let mut models: Vec<MapperOutput> = Vec::new();
         let mut remaining = input.clone();
         while models.len() < max_models && remaining.images.len() >= 2 {
-            let out = self.run(&remaining)?;
+            let offset = input.images.len() - remaining.images.len();
+            let out = self.run_reporting(&remaining, &Offset { progress, offset })?;
             if out.reconstruction.num_reg_images() < 2 {
                 if models.is_empty() {
                     models.push(out);
@@ -116,12 +140,22 @@ impl Mapper {
         }
         // A model found later can be larger than an earlier one when the first initial pair sat in a small group.
         models.sort_by_key(|m| std::cmp::Reverse(m.reconstruction.num_reg_images()));
+        progress.end();
         Ok(models)
     }
 
     /// Reconstructs what it can from `input`. Errors only on invalid input (unknown images, keypoints out of
     /// range) or an internal inconsistency; pairs and images that cannot be used are reported in the summary.
     pub fn run(&self, input: &MatchGraph) -> Result<MapperOutput, SfmError> {
+        self.run_reporting(input, &NoProgress)
+    }
+
+    /// [`Mapper::run`], calling `progress.advance_to(n)` whenever `n` images are registered.
+    pub fn run_reporting(
+        &self,
+        input: &MatchGraph,
+        progress: &dyn Progress,
+    ) -> Result<MapperOutput, SfmError> {
         input.validate()?;
         let mut seconds = PhaseSeconds::default();
         let mut clock = Instant::now();
@@ -148,38 +182,23 @@ impl Mapper {
             .map(|i| (i.id, i.keypoints.as_slice()))
             .collect();
 
-        // ---- geometric verification of every pair ----
-        info!(pairs = input.pairs.len(), "verifying image pairs");
-        // Pairs are independent and each RANSAC has its own seed: verifying them in parallel gives the
-        // same result as in sequence.
-        // The two-view geometry of pair `k`, with a seed of its own.
-        let estimate = |k: usize| -> Result<TwoViewGeometry, SfmError> {
-            let pair = &input.pairs[k];
-            let (Some(ka), Some(kb)) = (keypoints.get(&pair.image_a), keypoints.get(&pair.image_b))
-            else {
-                return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
-            };
-            let x1: Vec<Vector2<f64>> = pair.matches.iter().map(|m| ka[m.0 as usize]).collect();
-            let x2: Vec<Vector2<f64>> = pair.matches.iter().map(|m| kb[m.1 as usize]).collect();
-            let cam_a = image_camera.get(&pair.image_a).and_then(|c| cameras.get(c));
-            let cam_b = image_camera.get(&pair.image_b).and_then(|c| cameras.get(c));
-            let (Some(cam_a), Some(cam_b)) = (cam_a, cam_b) else {
-                return Err(SfmError::UnknownImage(pair.image_a, pair.image_b));
-            };
-            let mut two_view = opts.two_view.clone();
-            two_view.ransac.seed = opts.seed.wrapping_add(1000 * k as u64);
-            Ok(two_view_geometry(
-                &x1,
-                &x2,
-                Some((cam_a, cam_b)),
-                &two_view,
-            )?)
+        // ---- geometric verification of the pairs that come with putative matches only ----
+        // Pairs are independent and each RANSAC seed derives from the pair's image ids: verifying them in
+        // parallel gives the same result as in sequence.
+        let kp = |id: ImageId| {
+            keypoints
+                .get(&id)
+                .copied()
+                .ok_or(SfmError::UnknownImage(id, id))
+        };
+        let cameras_of = |a: ImageId, b: ImageId| {
+            let cam = |i: ImageId| image_camera.get(&i).and_then(|c| cameras.get(c)).copied();
+            cam(a).zip(cam(b)).ok_or(SfmError::UnknownImage(a, b))
         };
         let mut verified: Vec<VerifiedPair> = input
             .pairs
             .par_iter()
-            .enumerate()
-            .map(|(k, pair)| -> Result<VerifiedPair, SfmError> {
+            .map(|pair| -> Result<VerifiedPair, SfmError> {
                 let n = pair.matches.len();
                 let mut vp = VerifiedPair {
                     image_a: pair.image_a,
@@ -190,25 +209,44 @@ impl Mapper {
                     used: false,
                     note: None,
                 };
+                if let Some(g) = &pair.geometry {
+                    // Verified before (a database): its matches are the inliers.
+                    vp.inlier_mask = vec![true; n];
+                    vp.used = !g.is_degenerate() && n >= opts.min_pair_inliers;
+                    if !vp.used {
+                        vp.note = Some(format!(
+                            "{:?} with {n} inliers (< {})",
+                            g.configuration, opts.min_pair_inliers
+                        ));
+                    }
+                    vp.geometry = Some(g.clone());
+                    return Ok(vp);
+                }
                 // 8 matches is the least the 8-point F needs; below the inlier minimum nothing can pass.
                 let min_matches = opts.min_pair_inliers.max(8);
                 if n < min_matches {
                     vp.note = Some(format!("too few matches ({n} < {min_matches})"));
                     return Ok(vp);
                 }
-                if pair.verified {
-                    vp.inlier_mask = vec![true; n];
-                    vp.used = true;
-                    return Ok(vp);
-                }
-                let geometry = estimate(k)?;
-                vp.inlier_mask = geometry.inlier_mask.clone();
-                if geometry.configuration == TwoViewConfiguration::Degenerate
-                    || geometry.num_inliers < opts.min_pair_inliers
-                {
+                let pair_keypoints = PairKeypoints {
+                    image_a: pair.image_a,
+                    image_b: pair.image_b,
+                    keypoints_a: kp(pair.image_a)?,
+                    keypoints_b: kp(pair.image_b)?,
+                    matches: &pair.matches,
+                };
+                let (geometry, mask) = verify_pair(
+                    &pair_keypoints,
+                    Some(cameras_of(pair.image_a, pair.image_b)?),
+                    &opts.two_view,
+                    opts.seed,
+                )?;
+                vp.inlier_mask = mask;
+                if geometry.is_degenerate() || geometry.num_inliers() < opts.min_pair_inliers {
                     vp.note = Some(format!(
                         "too few inliers ({} < {})",
-                        geometry.num_inliers, opts.min_pair_inliers
+                        geometry.num_inliers(),
+                        opts.min_pair_inliers
                     ));
                 } else {
                     vp.used = true;
@@ -219,17 +257,24 @@ impl Mapper {
             .collect::<Result<_, _>>()?;
         for vp in &verified {
             match &vp.geometry {
-                Some(g) if vp.used => info!(
+                Some(g) if vp.used => debug!(
                     a = %name(vp.image_a), b = %name(vp.image_b), matches = vp.matches.len(),
-                    inliers = g.num_inliers, configuration = ?g.configuration,
-                    tri_angle_deg = g.median_tri_angle_deg.unwrap_or(0.0), "pair verified"
+                    inliers = g.num_inliers(), configuration = ?g.configuration,
+                    tri_angle_deg = g.median_tri_angle_deg.unwrap_or(0.0), "pair used"
                 ),
-                _ => warn!(
+                _ => debug!(
                     a = %name(vp.image_a), b = %name(vp.image_b), matches = vp.matches.len(),
                     note = vp.note.as_deref().unwrap_or(""), "pair not used"
                 ),
             }
         }
+        let num_used = verified.iter().filter(|vp| vp.used).count();
+        info!(
+            pairs = verified.len(),
+            used = num_used,
+            not_used = verified.len() - num_used,
+            "image pairs verified"
+        );
 
         // ---- tracks ----
         let mut order: Vec<usize> = (0..verified.len()).filter(|&i| verified[i].used).collect();
@@ -299,23 +344,20 @@ impl Mapper {
         seconds.verification = lap();
 
         // ---- initial pair: many inliers, not planar, enough triangulation angle; several tried ----
-        let qualifies = |g: &TwoViewGeometry| {
+        let qualifies = |g: &PairGeometry| {
             matches!(
                 g.configuration,
                 TwoViewConfiguration::Calibrated | TwoViewConfiguration::Uncalibrated
             ) && g.cam2_from_cam1.is_some()
-                && g.num_inliers >= opts.init_min_inliers
+                && g.num_inliers() >= opts.init_min_inliers
                 && g.median_tri_angle_deg.unwrap_or(0.0) >= opts.init_min_tri_angle_deg
-                && (g.num_inliers_h as f64)
-                    <= opts.init_max_h_inlier_ratio * g.num_inliers_e.max(g.num_inliers_f) as f64
-        };
-        let support = |vp: &VerifiedPair| {
-            vp.geometry
-                .as_ref()
-                .map_or(vp.inlier_mask.iter().filter(|b| **b).count(), |g| {
-                    g.num_inliers
+                // Without the models' counts (a database written by COLMAP) the configuration alone
+                // says whether H explains the pair.
+                && g.inlier_counts.is_none_or(|c| {
+                    (c.h as f64) <= opts.init_max_h_inlier_ratio * c.e.max(c.f) as f64
                 })
         };
+        let support = |vp: &VerifiedPair| vp.geometry.as_ref().map_or(0, |g| g.num_inliers());
         let mut order: Vec<usize> = (0..verified.len()).filter(|&i| verified[i].used).collect();
         order.sort_by(|&a, &b| {
             support(&verified[b])
@@ -346,9 +388,17 @@ impl Mapper {
             if best.is_some() && support(&verified[i]) <= best_points {
                 break;
             }
-            // Pre-verified pairs get their two-view geometry here, only as far down the list as needed.
-            if verified[i].geometry.is_none() {
-                verified[i].geometry = Some(estimate(i)?);
+            // A pair verified without trusted intrinsics (F) gets its pose from the mapper's cameras here,
+            // only as far down the list as needed.
+            let (a, b) = (verified[i].image_a, verified[i].image_b);
+            if let Some(g) = verified[i].geometry.as_mut()
+                && (g.cam2_from_cam1.is_none() || g.median_tri_angle_deg.is_none())
+            {
+                let (cam_a, cam_b) = cameras_of(a, b)?;
+                if let Some((pose, angle)) = pair_pose(g, kp(a)?, kp(b)?, cam_a, cam_b) {
+                    g.cam2_from_cam1 = Some(pose);
+                    g.median_tri_angle_deg = Some(angle);
+                }
             }
             let vp = &verified[i];
             let Some(g) = vp.geometry.as_ref().filter(|g| qualifies(g)) else {
@@ -365,7 +415,7 @@ impl Mapper {
             summary.initial_pair_attempts.push(InitialPairAttempt {
                 image_a: name(vp.image_a),
                 image_b: name(vp.image_b),
-                num_inliers: g.num_inliers,
+                num_inliers: g.num_inliers(),
                 median_tri_angle_deg: g.median_tri_angle_deg,
                 accepted: false,
                 num_points,
@@ -408,17 +458,14 @@ impl Mapper {
                 image_a: name(vp.image_a),
                 image_b: name(vp.image_b),
                 num_matches: vp.matches.len(),
-                num_inliers: g.map_or(if vp.used { vp.matches.len() } else { 0 }, |g| {
-                    g.num_inliers
-                }),
+                num_inliers: g.map_or(0, |g| g.num_inliers()),
                 configuration: match g {
                     Some(g) => format!("{:?}", g.configuration),
-                    None if vp.used => "VerifiedBefore".into(),
                     None => "NotVerified".into(),
                 },
-                num_inliers_e: g.map_or(0, |g| g.num_inliers_e),
-                num_inliers_f: g.map_or(0, |g| g.num_inliers_f),
-                num_inliers_h: g.map_or(0, |g| g.num_inliers_h),
+                num_inliers_e: g.and_then(|g| g.inlier_counts).map_or(0, |c| c.e),
+                num_inliers_f: g.and_then(|g| g.inlier_counts).map_or(0, |c| c.f),
+                num_inliers_h: g.and_then(|g| g.inlier_counts).map_or(0, |c| c.h),
                 median_tri_angle_deg: g.and_then(|g| g.median_tri_angle_deg),
                 used: vp.used,
                 note: vp.note.clone(),
@@ -480,6 +527,7 @@ impl Mapper {
                             registered = state.rec.num_reg_images(), "image registered"
                         );
                         let reg = state.rec.num_reg_images();
+                        progress.advance_to(reg as u64);
                         if reg as f64 >= last_global as f64 * opts.global_ba_growth_ratio {
                             state.global_round()?;
                             last_global = reg;

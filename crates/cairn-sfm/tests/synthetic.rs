@@ -56,7 +56,7 @@ fn graph(scene: &SyntheticScene, ring_neighbours: Option<u32>) -> MatchGraph {
                     .iter()
                     .map(|c| (c.point2d_idx_a, c.point2d_idx_b))
                     .collect(),
-                verified: false,
+                geometry: None,
             })
             .collect(),
     }

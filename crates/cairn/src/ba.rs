@@ -4,10 +4,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use cairn_io::bal::{BalCamera, BalProblem, read_bal, write_bal};
-use cairn_optim::{
-    BundleProblem, IntrinsicsId, LinearSolverType, Loss, PointId, PoseId, SolverOptions, solve,
-};
+use cairn_io::bal::{read_bal, write_bal};
+use cairn_optim::{LinearSolverType, Loss, SolverOptions};
+use cairn_pipeline::bal::adjust_bal;
 use clap::Args;
 
 #[derive(Args)]
@@ -29,60 +28,13 @@ pub struct BaArgs {
     /// Write the refined problem here (BAL format).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Print only the final line.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
-/// The BAL problem as a bundle-adjustment problem: one pose and one RADIAL camera (focal and k1, k2
-/// refined, principal point fixed at BAL's image centre) per BAL camera. Points behind a camera keep
-/// their residual, as in BAL's (and Ceres's) plain projective division.
-fn to_problem(bal: &BalProblem) -> Result<BundleProblem> {
-    let mut problem = BundleProblem::new();
-    problem.set_project_behind_camera(true);
-    for cam in &bal.cameras {
-        problem.add_pose(cam.cam_from_world)?;
-        problem.add_intrinsics(BalCamera::MODEL, &cam.params())?;
-    }
-    for p in &bal.points_in_world {
-        problem.add_point(*p)?;
-    }
-    for obs in &bal.observations {
-        let c = obs.camera as u32;
-        problem.add_observation(
-            PoseId(c),
-            IntrinsicsId(c),
-            PointId(obs.point as u32),
-            obs.pixel,
-        )?;
-    }
-    Ok(problem)
-}
-
-fn from_problem(problem: &BundleProblem, bal: &mut BalProblem) {
-    for (i, cam) in bal.cameras.iter_mut().enumerate() {
-        let id = i as u32;
-        if let Some(pose) = problem.pose(PoseId(id)) {
-            cam.cam_from_world = pose;
-        }
-        if let Some((_, params)) = problem.intrinsics(IntrinsicsId(id)) {
-            cam.focal_px = params[0];
-            cam.k1 = params[3];
-            cam.k2 = params[4];
-        }
-    }
-    for (i, p) in bal.points_in_world.iter_mut().enumerate() {
-        if let Some(x) = problem.point(PointId(i as u32)) {
-            *p = x;
-        }
-    }
-}
-
-pub fn run(args: BaArgs) -> Result<()> {
+/// `quiet` (the global `-q`) prints only the final line.
+pub fn run(args: BaArgs, quiet: bool) -> Result<()> {
     let start = Instant::now();
     let mut bal =
         read_bal(&args.file).with_context(|| format!("reading {}", args.file.display()))?;
-    let mut problem = to_problem(&bal)?;
     let read_s = start.elapsed().as_secs_f64();
     let options = SolverOptions {
         linear_solver: args.solver,
@@ -91,7 +43,7 @@ pub fn run(args: BaArgs) -> Result<()> {
         max_iterations: args.max_iterations,
         ..SolverOptions::default()
     };
-    if !args.quiet {
+    if !quiet {
         println!(
             "{}: {} cameras, {} points, {} observations (read in {read_s:.3} s)",
             args.file.display(),
@@ -104,8 +56,7 @@ pub fn run(args: BaArgs) -> Result<()> {
             "iter", "cost", "gradient", "lambda", "step", "ok", "lin_iter", "time_s"
         );
     }
-    let quiet = args.quiet;
-    let summary = solve(&mut problem, &options, |it| {
+    let summary = adjust_bal(&mut bal, &options, |it| {
         if !quiet {
             println!(
                 "{:>4} {:>14.6e} {:>12.3e} {:>11.3e} {:>10.3e} {:>4} {:>9} {:>9.3}",
@@ -121,7 +72,6 @@ pub fn run(args: BaArgs) -> Result<()> {
         }
     })?;
     if let Some(out) = &args.out {
-        from_problem(&problem, &mut bal);
         write_bal(out, &bal).with_context(|| format!("writing {}", out.display()))?;
     }
     let t = &summary.times;

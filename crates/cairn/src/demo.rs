@@ -113,7 +113,7 @@ fn match_graph(scene: &SyntheticScene, overlap: usize, ring: bool) -> MatchGraph
                     .iter()
                     .map(|c| (c.point2d_idx_a, c.point2d_idx_b))
                     .collect(),
-                verified: false,
+                geometry: None,
             })
             .collect(),
     }

@@ -6,6 +6,7 @@ mod evaluate;
 mod features;
 mod model;
 mod nerf;
+mod progress;
 mod reconstruct;
 mod sfm;
 
@@ -22,6 +23,9 @@ struct Cli {
     /// More log output (-v: debug, -vv: trace). RUST_LOG overrides it.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
+    /// No progress bars and only warnings in the log.
+    #[arg(short, long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -56,15 +60,16 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
-    init_logging(cli.verbose);
+    init_logging(cli.verbose, cli.quiet);
+    let quiet = cli.quiet;
     let result: Result<()> = match cli.command {
-        Command::Ba(args) => ba::run(args),
+        Command::Ba(args) => ba::run(args, quiet),
         Command::Model { command } => model::run(command),
         Command::Demo(args) => demo::run(args),
-        Command::Sfm(args) => sfm::run(args),
-        Command::Features(args) => features::run_features(args),
-        Command::Match(args) => features::run_match(args),
-        Command::Reconstruct(args) => reconstruct::run(args),
+        Command::Sfm(args) => sfm::run(args, quiet),
+        Command::Features(args) => features::run_features(args, quiet),
+        Command::Match(args) => features::run_match(args, quiet),
+        Command::Reconstruct(args) => reconstruct::run(args, quiet),
         Command::Evaluate(args) => evaluate::run(args),
         Command::Nerf { command } => nerf::run(command),
     };
@@ -74,8 +79,9 @@ fn main() {
     }
 }
 
-fn init_logging(verbose: u8) {
+fn init_logging(verbose: u8, quiet: bool) {
     let default = match verbose {
+        _ if quiet => "warn",
         0 => "info",
         1 => "debug",
         _ => "trace",

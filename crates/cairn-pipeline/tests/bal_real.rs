@@ -2,42 +2,16 @@
 //! robust loss, default tolerances: 1.334432e+04 after 31 iterations on Ladybug 49-7776 and 3.037865e+04
 //! after 7 on Trafalgar 21-11315), with every linear solver.
 
-use cairn_io::bal::{BalCamera, BalProblem, read_bal};
-use cairn_optim::{BundleProblem, LinearSolverType, SolverOptions, Termination, solve};
-
-fn to_problem(bal: &BalProblem) -> BundleProblem {
-    let mut problem = BundleProblem::new();
-    // As Ceres's Snavely cost: a few points start behind their camera and still count.
-    problem.set_project_behind_camera(true);
-    for cam in &bal.cameras {
-        problem.add_pose(cam.cam_from_world).unwrap();
-        problem
-            .add_intrinsics(BalCamera::MODEL, &cam.params())
-            .unwrap();
-    }
-    for p in &bal.points_in_world {
-        problem.add_point(*p).unwrap();
-    }
-    for obs in &bal.observations {
-        let c = obs.camera as u32;
-        problem
-            .add_observation(
-                cairn_optim::PoseId(c),
-                cairn_optim::IntrinsicsId(c),
-                cairn_optim::PointId(obs.point as u32),
-                obs.pixel,
-            )
-            .unwrap();
-    }
-    problem
-}
+use cairn_io::bal::read_bal;
+use cairn_optim::{LinearSolverType, SolverOptions, Termination, solve};
+use cairn_pipeline::bal::bundle_problem;
 
 fn check(file: &str, ceres_cost: f64, solver: LinearSolverType) {
     let Some(path) = cairn_testkit::data::dataset(&format!("bal/{file}")) else {
         return;
     };
     let bal = read_bal(&path).unwrap();
-    let mut problem = to_problem(&bal);
+    let mut problem = bundle_problem(&bal).unwrap();
     let options = SolverOptions {
         linear_solver: solver,
         num_threads: 2,

@@ -1,8 +1,9 @@
 //! Bad input: unreadable, truncated, empty and tiny images, non-image files in the folder, a database
 //! that is not COLMAP's. Each gives a message naming the file; the other images are still processed.
 
-use cairn_features::pipeline::{CameraOptions, extract_folder};
-use cairn_features::{Database, SiftOptions, extract_sift_file};
+use cairn_core::{ImageId, NoProgress};
+use cairn_features::{SiftOptions, extract_sift_file};
+use cairn_pipeline::{CameraOptions, Database, extract_folder};
 
 fn png(w: u32, h: u32) -> Vec<u8> {
     let mut img = image::GrayImage::new(w, h);
@@ -52,7 +53,7 @@ fn each_bad_file_is_named_and_the_rest_processed() {
         &mut db,
         &SiftOptions::default(),
         &CameraOptions::default(),
-        &|_, _| {},
+        &NoProgress,
     )
     .unwrap();
     assert_eq!(r.images, 2);
@@ -60,7 +61,7 @@ fn each_bad_file_is_named_and_the_rest_processed() {
     assert_eq!(r.skipped_non_images.len(), 1);
     let names: Vec<String> = db.images().unwrap().into_iter().map(|i| i.name).collect();
     assert_eq!(names, ["a_good.png", "z_good.png"]);
-    assert!(!db.read_keypoints(1).unwrap().is_empty());
+    assert!(!db.read_keypoints(ImageId(1)).unwrap().is_empty());
 
     // Run again: the images already in the database are kept, not duplicated.
     let r = extract_folder(
@@ -68,7 +69,7 @@ fn each_bad_file_is_named_and_the_rest_processed() {
         &mut db,
         &SiftOptions::default(),
         &CameraOptions::default(),
-        &|_, _| {},
+        &NoProgress,
     )
     .unwrap();
     assert_eq!((r.images, r.skipped_existing), (0, 2));

@@ -5,99 +5,93 @@
 //! pixel convention (first pixel centre at (0.5, 0.5)), descriptors `rows x 128` uint8, matches and inlier
 //! matches `rows x 2` uint32 in the order (smaller image id, larger image id), camera parameters and the
 //! two-view matrices float64 (3x3 row-major, quaternion w, x, y, z).
+//!
+//! Beside COLMAP's tables Cairn keeps `cairn_two_view_stats` (each verified pair's E/F/H inlier counts and
+//! median triangulation angle), which COLMAP ignores: with it the mapper takes a stored geometry as it is,
+//! without estimating it again. A database written by COLMAP has no such rows, and needs none.
 
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
+use cairn_core::rotation::{quat_from_wxyz, quat_to_wxyz};
+use cairn_core::{Camera, CameraId, CameraModel, ImageId, Rigid3};
+use cairn_features::{DESCRIPTOR_LEN, FeatureKeypoint};
+use cairn_geometry::TwoViewConfiguration;
+use cairn_sfm::{InlierCounts, PairGeometry};
+use nalgebra::{Matrix3, Vector3};
 use rusqlite::{Connection, OpenFlags, OptionalExtension, params};
 
-use crate::FeaturesError;
-use crate::sift::DESCRIPTOR_LEN;
+use crate::PipelineError;
 
 /// COLMAP's bound on image ids, the multiplier of [`pair_id`].
 pub const MAX_NUM_IMAGES: i64 = 2_147_483_647;
 
 /// COLMAP's `pair_id` of two image ids: symmetric, `MAX_NUM_IMAGES · min + max`.
-pub fn pair_id(image_id1: i64, image_id2: i64) -> i64 {
-    let (a, b) = if image_id1 <= image_id2 {
-        (image_id1, image_id2)
-    } else {
-        (image_id2, image_id1)
-    };
-    MAX_NUM_IMAGES * a + b
+pub fn pair_id(a: ImageId, b: ImageId) -> i64 {
+    let (lo, hi) = (a.0.min(b.0) as i64, a.0.max(b.0) as i64);
+    MAX_NUM_IMAGES * lo + hi
 }
 
-/// The two image ids of a `pair_id`, smaller first.
-pub fn image_ids_from_pair_id(pair_id: i64) -> (i64, i64) {
-    (pair_id / MAX_NUM_IMAGES, pair_id % MAX_NUM_IMAGES)
+/// The two image ids of a `pair_id`, smaller first; `None` when they are not valid image ids.
+pub fn image_ids_from_pair_id(pair_id: i64) -> Option<(ImageId, ImageId)> {
+    let (a, b) = (pair_id / MAX_NUM_IMAGES, pair_id % MAX_NUM_IMAGES);
+    Some((
+        ImageId(u32::try_from(a).ok()?),
+        ImageId(u32::try_from(b).ok()?),
+    ))
 }
 
-/// COLMAP's `TwoViewGeometry::ConfigurationType`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(i32)]
-pub enum TwoViewConfig {
-    Undefined = 0,
-    Degenerate = 1,
-    Calibrated = 2,
-    Uncalibrated = 3,
-    Planar = 4,
-    Panoramic = 5,
-    PlanarOrPanoramic = 6,
-    Watermark = 7,
-    Multiple = 8,
-}
-
-impl TwoViewConfig {
-    pub fn from_i64(v: i64) -> Option<Self> {
-        use TwoViewConfig::*;
-        Some(match v {
-            0 => Undefined,
-            1 => Degenerate,
-            2 => Calibrated,
-            3 => Uncalibrated,
-            4 => Planar,
-            5 => Panoramic,
-            6 => PlanarOrPanoramic,
-            7 => Watermark,
-            8 => Multiple,
-            _ => return None,
-        })
+/// COLMAP's `TwoViewGeometry::ConfigurationType` number of a configuration.
+pub fn colmap_config_id(c: TwoViewConfiguration) -> i64 {
+    match c {
+        TwoViewConfiguration::Degenerate => 1,
+        TwoViewConfiguration::Calibrated => 2,
+        TwoViewConfiguration::Uncalibrated => 3,
+        TwoViewConfiguration::Planar => 4,
+        TwoViewConfiguration::Panoramic => 5,
+        TwoViewConfiguration::PlanarOrPanoramic => 6,
     }
 }
 
-/// A verified pair: inlier matches (indices into the smaller id's and the larger id's keypoints), the
-/// configuration, and whichever models were estimated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TwoViewGeometry {
-    pub inlier_matches: Vec<[u32; 2]>,
-    pub config: TwoViewConfig,
-    /// Row-major 3x3 fundamental matrix, `x2ᵀ F x1 = 0`.
-    pub f: Option<[f64; 9]>,
-    pub e: Option<[f64; 9]>,
-    /// Row-major homography, `x2 ~ H x1`.
-    pub h: Option<[f64; 9]>,
-    /// Relative pose `cam2_from_cam1`: quaternion (w, x, y, z) and translation.
-    pub qvec: Option<[f64; 4]>,
-    pub tvec: Option<[f64; 3]>,
+/// The configuration of COLMAP's number. COLMAP's `UNDEFINED` (0) and `WATERMARK` (7: matches on a
+/// logo or date stamp, not on the scene) are pairs not to use; `MULTIPLE` (8: several motions) keeps
+/// inliers of a general motion, like an uncalibrated pair.
+pub fn config_from_colmap_id(v: i64) -> Option<TwoViewConfiguration> {
+    use TwoViewConfiguration::*;
+    Some(match v {
+        0 | 1 | 7 => Degenerate,
+        2 => Calibrated,
+        3 | 8 => Uncalibrated,
+        4 => Planar,
+        5 => Panoramic,
+        6 => PlanarOrPanoramic,
+        _ => return None,
+    })
 }
 
-/// A camera row.
+/// A camera of the database and whether its focal length is trusted (COLMAP's `prior_focal_length`: given
+/// by the user or read from EXIF; only then is E estimated in verification).
 #[derive(Debug, Clone, PartialEq)]
-pub struct DbCamera {
-    pub camera_id: i64,
-    /// COLMAP model id (`cairn_core::CameraModel::colmap_id`).
-    pub model: i32,
-    pub width: u64,
-    pub height: u64,
-    pub params: Vec<f64>,
+pub struct DatabaseCamera {
+    pub camera: Camera,
     pub prior_focal_length: bool,
 }
 
-/// An image row.
+/// An image of the database.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct DbImage {
-    pub image_id: i64,
+pub struct DatabaseImage {
+    pub id: ImageId,
     pub name: String,
-    pub camera_id: i64,
+    pub camera_id: CameraId,
+}
+
+/// One row of the `matches` or `two_view_geometries` table: the pair (smaller id first) and its number of
+/// (inlier) matches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct PairRow {
+    pub image_a: ImageId,
+    pub image_b: ImageId,
+    pub num_matches: usize,
 }
 
 /// COLMAP 4.2's schema, written as COLMAP writes it so COLMAP finds every table and index it expects.
@@ -119,6 +113,9 @@ CREATE TABLE IF NOT EXISTS descriptors (image_id INTEGER PRIMARY KEY NOT NULL, t
 CREATE TABLE IF NOT EXISTS matches (pair_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB);
 CREATE TABLE IF NOT EXISTS two_view_geometries (pair_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, config INTEGER NOT NULL, F BLOB, E BLOB, H BLOB, qvec BLOB, tvec BLOB, camera1 BLOB, camera2 BLOB);
 ";
+
+/// Cairn's own table (see the module docs); created in any database Cairn writes pairs to.
+const CAIRN_SCHEMA: &str = "CREATE TABLE IF NOT EXISTS cairn_two_view_stats (pair_id INTEGER PRIMARY KEY NOT NULL, num_inliers_e INTEGER NOT NULL, num_inliers_f INTEGER NOT NULL, num_inliers_h INTEGER NOT NULL, median_tri_angle_deg REAL);";
 
 /// Tables and the columns Cairn reads or writes: an existing database must have them all.
 const REQUIRED: &[(&str, &[&str])] = &[
@@ -153,6 +150,9 @@ pub struct Database {
     conn: Connection,
     path: PathBuf,
     has_rigs: bool,
+    /// Whether `cairn_two_view_stats` exists: made by the first geometry written, so that a database
+    /// only read is left as it was.
+    has_stats: Cell<bool>,
 }
 
 impl std::fmt::Debug for Database {
@@ -166,13 +166,13 @@ impl std::fmt::Debug for Database {
 impl Database {
     /// Opens `path`, creating it (with COLMAP's schema) when missing. An existing file must be an SQLite
     /// database that is empty or has COLMAP's tables; anything else is refused and left untouched.
-    pub fn open(path: &Path) -> Result<Self, FeaturesError> {
+    pub fn open(path: &Path) -> Result<Self, PipelineError> {
         let existed = path.exists();
-        let sql = |source| FeaturesError::Sqlite {
+        let sql = |source| PipelineError::Sqlite {
             path: path.to_path_buf(),
             source,
         };
-        let refuse = |reason: String| FeaturesError::NotColmapDatabase {
+        let refuse = |reason: String| PipelineError::NotColmapDatabase {
             path: path.to_path_buf(),
             reason,
         };
@@ -224,10 +224,12 @@ impl Database {
             || (tables.iter().any(|t| t == "rigs") && tables.iter().any(|t| t == "frame_data"));
         conn.execute_batch("PRAGMA foreign_keys = ON;")
             .map_err(sql)?;
+        let has_stats = tables.iter().any(|t| t == "cairn_two_view_stats");
         Ok(Self {
             conn,
             path: path.to_path_buf(),
             has_rigs,
+            has_stats: Cell::new(has_stats),
         })
     }
 
@@ -235,15 +237,15 @@ impl Database {
         &self.path
     }
 
-    fn sql(&self, source: rusqlite::Error) -> FeaturesError {
-        FeaturesError::Sqlite {
+    fn sql(&self, source: rusqlite::Error) -> PipelineError {
+        PipelineError::Sqlite {
             path: self.path.clone(),
             source,
         }
     }
 
-    fn bad(&self, what: String, reason: impl Into<String>) -> FeaturesError {
-        FeaturesError::BadRecord {
+    fn bad(&self, what: String, reason: impl Into<String>) -> PipelineError {
+        PipelineError::BadRecord {
             path: self.path.clone(),
             what,
             reason: reason.into(),
@@ -253,8 +255,8 @@ impl Database {
     /// Runs `f` in one transaction (one fsync for many writes); rolled back if `f` fails.
     pub fn transaction<T>(
         &mut self,
-        f: impl FnOnce(&Database) -> Result<T, FeaturesError>,
-    ) -> Result<T, FeaturesError> {
+        f: impl FnOnce(&Database) -> Result<T, PipelineError>,
+    ) -> Result<T, PipelineError> {
         self.conn.execute_batch("BEGIN").map_err(|e| self.sql(e))?;
         match f(self) {
             Ok(v) => {
@@ -268,19 +270,23 @@ impl Database {
         }
     }
 
-    /// Adds a camera and, as COLMAP does, a one-camera rig; returns the camera id.
+    /// Adds a camera (its id is the database's to choose) and, as COLMAP does, a one-camera rig; returns
+    /// the camera's id.
     pub fn add_camera(
         &self,
-        model: i32,
-        width: u64,
-        height: u64,
-        params: &[f64],
+        camera: &Camera,
         prior_focal_length: bool,
-    ) -> Result<i64, FeaturesError> {
+    ) -> Result<CameraId, PipelineError> {
         self.conn
             .execute(
                 "INSERT INTO cameras (model, width, height, params, prior_focal_length) VALUES (?1, ?2, ?3, ?4, ?5)",
-                params![model, width as i64, height as i64, f64_blob(params), prior_focal_length as i64],
+                params![
+                    camera.model.colmap_id(),
+                    camera.width as i64,
+                    camera.height as i64,
+                    f64_blob(&camera.params),
+                    prior_focal_length as i64
+                ],
             )
             .map_err(|e| self.sql(e))?;
         let id = self.conn.last_insert_rowid();
@@ -292,15 +298,17 @@ impl Database {
                 )
                 .map_err(|e| self.sql(e))?;
         }
-        Ok(id)
+        u32::try_from(id)
+            .map(CameraId)
+            .map_err(|_| self.bad(format!("camera {id}"), "id beyond 32 bits"))
     }
 
     /// Adds an image of `camera_id` and, as COLMAP does, a frame of the camera's rig holding it.
-    pub fn add_image(&self, name: &str, camera_id: i64) -> Result<i64, FeaturesError> {
+    pub fn add_image(&self, name: &str, camera_id: CameraId) -> Result<ImageId, PipelineError> {
         self.conn
             .execute(
                 "INSERT INTO images (name, camera_id) VALUES (?1, ?2)",
-                params![name, camera_id],
+                params![name, camera_id.0],
             )
             .map_err(|e| self.sql(e))?;
         let id = self.conn.last_insert_rowid();
@@ -309,7 +317,7 @@ impl Database {
                 .conn
                 .query_row(
                     "SELECT rig_id FROM rigs WHERE ref_sensor_id = ?1 AND ref_sensor_type = ?2",
-                    params![camera_id, SENSOR_CAMERA],
+                    params![camera_id.0, SENSOR_CAMERA],
                     |r| r.get(0),
                 )
                 .optional()
@@ -322,15 +330,17 @@ impl Database {
                 self.conn
                     .execute(
                         "INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?1, ?2, ?3, ?4)",
-                        params![frame, id, camera_id, SENSOR_CAMERA],
+                        params![frame, id, camera_id.0, SENSOR_CAMERA],
                     )
                     .map_err(|e| self.sql(e))?;
             }
         }
-        Ok(id)
+        Ok(ImageId(id as u32))
     }
 
-    pub fn cameras(&self) -> Result<Vec<DbCamera>, FeaturesError> {
+    /// Every camera, in id order; a row whose model, size or parameters do not make a camera is refused
+    /// with its id.
+    pub fn cameras(&self) -> Result<Vec<DatabaseCamera>, PipelineError> {
         let mut st = self
             .conn
             .prepare("SELECT camera_id, model, width, height, params, prior_focal_length FROM cameras ORDER BY camera_id")
@@ -350,90 +360,106 @@ impl Database {
         let mut out = Vec::new();
         for row in rows {
             let (camera_id, model, w, h, blob, prior) = row.map_err(|e| self.sql(e))?;
+            let what = || format!("camera {camera_id}");
             let blob = blob.unwrap_or_default();
-            if blob.len() % 8 != 0 {
-                return Err(self.bad(format!("camera {camera_id}"), "params blob is not float64s"));
-            }
-            out.push(DbCamera {
-                camera_id,
-                model: model as i32,
-                width: w.max(0) as u64,
-                height: h.max(0) as u64,
-                params: blob
-                    .chunks_exact(8)
-                    .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-                    .collect(),
+            let params =
+                f64s(&blob).ok_or_else(|| self.bad(what(), "params blob is not float64s"))?;
+            let id =
+                u32::try_from(camera_id).map_err(|_| self.bad(what(), "id is not a 32-bit id"))?;
+            let (Ok(w), Ok(h)) = (u64::try_from(w), u64::try_from(h)) else {
+                return Err(self.bad(what(), format!("size {w}x{h}")));
+            };
+            let camera = CameraModel::from_colmap_id(model)
+                .and_then(|m| Camera::new(CameraId(id), m, w, h, params))
+                .map_err(|e| self.bad(what(), e.to_string()))?;
+            out.push(DatabaseCamera {
+                camera,
                 prior_focal_length: prior != 0,
             });
         }
         Ok(out)
     }
 
-    pub fn images(&self) -> Result<Vec<DbImage>, FeaturesError> {
+    fn image_row(r: &rusqlite::Row) -> rusqlite::Result<(i64, String, i64)> {
+        Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+    }
+
+    fn image_of(
+        &self,
+        (id, name, camera_id): (i64, String, i64),
+    ) -> Result<DatabaseImage, PipelineError> {
+        let (Ok(id), Ok(camera_id)) = (u32::try_from(id), u32::try_from(camera_id)) else {
+            return Err(self.bad(
+                format!("image {id} ({name})"),
+                format!("camera id {camera_id} or image id not 32-bit"),
+            ));
+        };
+        Ok(DatabaseImage {
+            id: ImageId(id),
+            name,
+            camera_id: CameraId(camera_id),
+        })
+    }
+
+    /// Every image, in id order.
+    pub fn images(&self) -> Result<Vec<DatabaseImage>, PipelineError> {
         let mut st = self
             .conn
             .prepare("SELECT image_id, name, camera_id FROM images ORDER BY image_id")
             .map_err(|e| self.sql(e))?;
-        let rows = st
-            .query_map([], |r| {
-                Ok(DbImage {
-                    image_id: r.get(0)?,
-                    name: r.get(1)?,
-                    camera_id: r.get(2)?,
-                })
-            })
-            .map_err(|e| self.sql(e))?;
-        rows.collect::<rusqlite::Result<Vec<_>>>()
-            .map_err(|e| self.sql(e))
+        let rows = st.query_map([], Self::image_row).map_err(|e| self.sql(e))?;
+        let mut out = Vec::new();
+        for row in rows {
+            out.push(self.image_of(row.map_err(|e| self.sql(e))?)?);
+        }
+        Ok(out)
     }
 
     /// The image named `name`, if present.
-    pub fn image_by_name(&self, name: &str) -> Result<Option<DbImage>, FeaturesError> {
+    pub fn image_by_name(&self, name: &str) -> Result<Option<DatabaseImage>, PipelineError> {
         self.conn
             .query_row(
                 "SELECT image_id, name, camera_id FROM images WHERE name = ?1",
                 params![name],
-                |r| {
-                    Ok(DbImage {
-                        image_id: r.get(0)?,
-                        name: r.get(1)?,
-                        camera_id: r.get(2)?,
-                    })
-                },
+                Self::image_row,
             )
             .optional()
-            .map_err(|e| self.sql(e))
+            .map_err(|e| self.sql(e))?
+            .map(|row| self.image_of(row))
+            .transpose()
     }
 
     /// Writes (replaces) the keypoints of an image, 6 columns each.
     pub fn write_keypoints(
         &self,
-        image_id: i64,
-        keypoints: &[[f32; 6]],
-    ) -> Result<(), FeaturesError> {
+        image_id: ImageId,
+        keypoints: &[FeatureKeypoint],
+    ) -> Result<(), PipelineError> {
         let mut blob = Vec::with_capacity(keypoints.len() * 24);
         for k in keypoints {
-            for v in k {
+            for v in [k.x, k.y, k.a11, k.a12, k.a21, k.a22] {
                 blob.extend_from_slice(&v.to_le_bytes());
             }
         }
         self.conn
             .execute(
                 "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 6, ?3)",
-                params![image_id, keypoints.len() as i64, blob],
+                params![image_id.0, keypoints.len() as i64, blob],
             )
             .map_err(|e| self.sql(e))?;
         Ok(())
     }
 
-    /// The keypoints of an image as 6 columns; COLMAP's 2- and 4-column forms (x, y[, scale, orientation])
-    /// are expanded. Empty when the image has none.
-    pub fn read_keypoints(&self, image_id: i64) -> Result<Vec<[f32; 6]>, FeaturesError> {
-        let Some((rows, cols, blob)) = self.read_blob("keypoints", "image_id", image_id)? else {
+    /// The keypoints of an image; COLMAP's 2- and 4-column forms (x, y[, scale, orientation]) are
+    /// expanded. Empty when the image has none.
+    pub fn read_keypoints(&self, image_id: ImageId) -> Result<Vec<FeatureKeypoint>, PipelineError> {
+        let Some((rows, cols, blob)) =
+            self.read_blob("keypoints", "image_id", image_id.0 as i64)?
+        else {
             return Ok(Vec::new());
         };
         let what = || format!("keypoints of image {image_id}");
-        if !matches!(cols, 2 | 4 | 6) || blob.len() != rows * cols * 4 {
+        if !matches!(cols, 2 | 4 | 6) || Some(blob.len()) != rows.checked_mul(cols * 4) {
             return Err(self.bad(
                 what(),
                 format!("{rows}x{cols} with a {}-byte blob", blob.len()),
@@ -445,12 +471,26 @@ impl Database {
             .collect();
         Ok(f.chunks_exact(cols)
             .map(|r| match cols {
-                6 => [r[0], r[1], r[2], r[3], r[4], r[5]],
+                6 => FeatureKeypoint {
+                    x: r[0],
+                    y: r[1],
+                    a11: r[2],
+                    a12: r[3],
+                    a21: r[4],
+                    a22: r[5],
+                },
                 4 => {
                     let (s, c) = r[3].sin_cos();
-                    [r[0], r[1], r[2] * c, -r[2] * s, r[2] * s, r[2] * c]
+                    FeatureKeypoint {
+                        x: r[0],
+                        y: r[1],
+                        a11: r[2] * c,
+                        a12: -r[2] * s,
+                        a21: r[2] * s,
+                        a22: r[2] * c,
+                    }
                 }
-                _ => [r[0], r[1], 1.0, 0.0, 0.0, 1.0],
+                _ => FeatureKeypoint::at(r[0], r[1]),
             })
             .collect())
     }
@@ -458,29 +498,35 @@ impl Database {
     /// Writes (replaces) the uint8 SIFT descriptors of an image (`DESCRIPTOR_LEN` bytes each).
     pub fn write_descriptors(
         &self,
-        image_id: i64,
+        image_id: ImageId,
         descriptors: &[u8],
-    ) -> Result<(), FeaturesError> {
+    ) -> Result<(), PipelineError> {
         if !descriptors.len().is_multiple_of(DESCRIPTOR_LEN) {
-            return Err(FeaturesError::BadDescriptorLength {
-                len: descriptors.len(),
-            });
+            return Err(self.bad(
+                format!("descriptors of image {image_id}"),
+                format!(
+                    "{} bytes is not a whole number of {DESCRIPTOR_LEN}-byte descriptors",
+                    descriptors.len()
+                ),
+            ));
         }
         // type 0 is COLMAP's FeatureExtractorType::SIFT.
         self.conn
             .execute(
                 "INSERT OR REPLACE INTO descriptors (image_id, type, rows, cols, data) VALUES (?1, 0, ?2, ?3, ?4)",
-                params![image_id, (descriptors.len() / DESCRIPTOR_LEN) as i64, DESCRIPTOR_LEN as i64, descriptors],
+                params![image_id.0, (descriptors.len() / DESCRIPTOR_LEN) as i64, DESCRIPTOR_LEN as i64, descriptors],
             )
             .map_err(|e| self.sql(e))?;
         Ok(())
     }
 
-    pub fn read_descriptors(&self, image_id: i64) -> Result<Vec<u8>, FeaturesError> {
-        let Some((rows, cols, blob)) = self.read_blob("descriptors", "image_id", image_id)? else {
+    pub fn read_descriptors(&self, image_id: ImageId) -> Result<Vec<u8>, PipelineError> {
+        let Some((rows, cols, blob)) =
+            self.read_blob("descriptors", "image_id", image_id.0 as i64)?
+        else {
             return Ok(Vec::new());
         };
-        if cols != DESCRIPTOR_LEN || blob.len() != rows * cols {
+        if cols != DESCRIPTOR_LEN || Some(blob.len()) != rows.checked_mul(cols) {
             return Err(self.bad(
                 format!("descriptors of image {image_id}"),
                 format!("{rows}x{cols} uint8 with a {}-byte blob", blob.len()),
@@ -489,31 +535,27 @@ impl Database {
         Ok(blob)
     }
 
-    /// Writes (replaces) the matches of a pair; `matches[k] = [index in image_id1, index in image_id2]`,
-    /// swapped into COLMAP's (smaller id, larger id) order when needed.
+    /// Writes (replaces) the matches of a pair; `matches[k] = (index in a, index in b)`, swapped into
+    /// COLMAP's (smaller id, larger id) order when needed.
     pub fn write_matches(
         &self,
-        image_id1: i64,
-        image_id2: i64,
-        matches: &[[u32; 2]],
-    ) -> Result<(), FeaturesError> {
-        let blob = pairs_blob(matches, image_id1 > image_id2);
+        a: ImageId,
+        b: ImageId,
+        matches: &[(u32, u32)],
+    ) -> Result<(), PipelineError> {
+        let blob = pairs_blob(matches, a > b);
         self.conn
             .execute(
                 "INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)",
-                params![pair_id(image_id1, image_id2), matches.len() as i64, blob],
+                params![pair_id(a, b), matches.len() as i64, blob],
             )
             .map_err(|e| self.sql(e))?;
         Ok(())
     }
 
-    /// The matches of a pair, oriented as asked (`[index in image_id1, index in image_id2]`).
-    pub fn read_matches(
-        &self,
-        image_id1: i64,
-        image_id2: i64,
-    ) -> Result<Vec<[u32; 2]>, FeaturesError> {
-        let id = pair_id(image_id1, image_id2);
+    /// The matches of a pair, oriented as asked (`(index in a, index in b)`).
+    pub fn read_matches(&self, a: ImageId, b: ImageId) -> Result<Vec<(u32, u32)>, PipelineError> {
+        let id = pair_id(a, b);
         let Some((rows, cols, blob)) = self.read_blob("matches", "pair_id", id)? else {
             return Ok(Vec::new());
         };
@@ -521,22 +563,22 @@ impl Database {
             rows,
             cols,
             &blob,
-            image_id1 > image_id2,
-            format!("matches of pair {id}"),
+            a > b,
+            format!("matches of pair ({a}, {b})"),
         )
     }
 
-    /// Every pair with matches, as (image_id1 < image_id2, number of matches).
-    pub fn match_pairs(&self) -> Result<Vec<(i64, i64, usize)>, FeaturesError> {
+    /// Every pair with matches, smaller id first, in pair order.
+    pub fn match_pairs(&self) -> Result<Vec<PairRow>, PipelineError> {
         self.pair_rows("matches")
     }
 
-    /// Every verified pair, as (image_id1 < image_id2, number of inlier matches).
-    pub fn two_view_geometry_pairs(&self) -> Result<Vec<(i64, i64, usize)>, FeaturesError> {
+    /// Every verified pair (degenerate ones too, with 0 inliers), smaller id first, in pair order.
+    pub fn two_view_geometry_pairs(&self) -> Result<Vec<PairRow>, PipelineError> {
         self.pair_rows("two_view_geometries")
     }
 
-    fn pair_rows(&self, table: &str) -> Result<Vec<(i64, i64, usize)>, FeaturesError> {
+    fn pair_rows(&self, table: &str) -> Result<Vec<PairRow>, PipelineError> {
         let mut st = self
             .conn
             .prepare(&format!(
@@ -549,60 +591,81 @@ impl Database {
         let mut out = Vec::new();
         for row in rows {
             let (pid, n) = row.map_err(|e| self.sql(e))?;
-            let (a, b) = image_ids_from_pair_id(pid);
-            out.push((a, b, n.max(0) as usize));
+            let (image_a, image_b) = image_ids_from_pair_id(pid)
+                .ok_or_else(|| self.bad(format!("{table} row {pid}"), "not a pair of image ids"))?;
+            out.push(PairRow {
+                image_a,
+                image_b,
+                num_matches: n.max(0) as usize,
+            });
         }
         Ok(out)
     }
 
-    /// Writes (replaces) a verified pair; matches as `[index in image_id1, index in image_id2]`. The models
-    /// are taken to map image_id1 to image_id2; when image_id1 > image_id2 they are inverted/transposed
-    /// into COLMAP's order.
+    /// Writes (replaces) a verified pair: the geometry's matches are `(index in a, index in b)` and its
+    /// models map a to b; when `a > b` they are swapped, transposed (F, E), inverted (H, the pose) into
+    /// COLMAP's order. The inlier counts and angle go to `cairn_two_view_stats`.
     pub fn write_two_view_geometry(
         &self,
-        image_id1: i64,
-        image_id2: i64,
-        g: &TwoViewGeometry,
-    ) -> Result<(), FeaturesError> {
-        let swap = image_id1 > image_id2;
+        a: ImageId,
+        b: ImageId,
+        g: &PairGeometry,
+    ) -> Result<(), PipelineError> {
+        let swap = a > b;
         let blob = pairs_blob(&g.inlier_matches, swap);
-        let f = g.f.map(|m| if swap { transpose(&m) } else { m });
-        let e = g.e.map(|m| if swap { transpose(&m) } else { m });
+        let f = g.f.map(|m| if swap { m.transpose() } else { m });
+        let e = g.e.map(|m| if swap { m.transpose() } else { m });
         let h = match g.h {
-            Some(m) if swap => invert3(&m),
+            Some(m) if swap => m.try_inverse(),
             other => other,
         };
-        // The relative pose is only stored in COLMAP's order; a swapped pair drops it rather than risk a
-        // wrong inversion convention (COLMAP re-estimates it from E).
-        let (q, t) = if swap { (None, None) } else { (g.qvec, g.tvec) };
+        let pose = g.cam2_from_cam1.map(|p| if swap { p.inverse() } else { p });
+        let id = pair_id(a, b);
         self.conn
             .execute(
                 "INSERT OR REPLACE INTO two_view_geometries (pair_id, rows, cols, data, config, F, E, H, qvec, tvec) \
                  VALUES (?1, ?2, 2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
                 params![
-                    pair_id(image_id1, image_id2),
+                    id,
                     g.inlier_matches.len() as i64,
                     blob,
-                    g.config as i32,
-                    f.map(|m| f64_blob(&m)),
-                    e.map(|m| f64_blob(&m)),
-                    h.map(|m| f64_blob(&m)),
-                    q.map(|m| f64_blob(&m)),
-                    t.map(|m| f64_blob(&m)),
+                    colmap_config_id(g.configuration),
+                    f.map(|m| f64_blob(&row_major(&m))),
+                    e.map(|m| f64_blob(&row_major(&m))),
+                    h.map(|m| f64_blob(&row_major(&m))),
+                    pose.map(|p| f64_blob(&quat_to_wxyz(&p.rotation))),
+                    pose.map(|p| f64_blob(p.translation.as_slice())),
                 ],
             )
             .map_err(|e| self.sql(e))?;
+        if !self.has_stats.get() {
+            self.conn
+                .execute_batch(CAIRN_SCHEMA)
+                .map_err(|e| self.sql(e))?;
+            self.has_stats.set(true);
+        }
+        match g.inlier_counts {
+            Some(c) => self.conn.execute(
+                "INSERT OR REPLACE INTO cairn_two_view_stats (pair_id, num_inliers_e, num_inliers_f, num_inliers_h, median_tri_angle_deg) \
+                 VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![id, c.e as i64, c.f as i64, c.h as i64, g.median_tri_angle_deg],
+            ),
+            None => self.conn.execute(
+                "DELETE FROM cairn_two_view_stats WHERE pair_id = ?1",
+                params![id],
+            ),
+        }
+        .map_err(|e| self.sql(e))?;
         Ok(())
     }
 
-    /// A verified pair in COLMAP's order (`image_id1 < image_id2` is required for the models to map 1 to 2;
-    /// the matches are oriented as asked either way).
+    /// A verified pair, its matches and models oriented from a to b (either order).
     pub fn read_two_view_geometry(
         &self,
-        image_id1: i64,
-        image_id2: i64,
-    ) -> Result<Option<TwoViewGeometry>, FeaturesError> {
-        let id = pair_id(image_id1, image_id2);
+        a: ImageId,
+        b: ImageId,
+    ) -> Result<Option<PairGeometry>, PipelineError> {
+        let id = pair_id(a, b);
         type Row = (i64, i64, Option<Vec<u8>>, i64, [Option<Vec<u8>>; 5]);
         let row: Option<Row> = self
             .conn
@@ -624,37 +687,74 @@ impl Database {
         let Some((rows, cols, data, config, [f, e, h, q, t])) = row else {
             return Ok(None);
         };
-        let what = || format!("two-view geometry of pair {id}");
+        let what = || format!("two-view geometry of pair ({a}, {b})");
+        let swap = a > b;
         let inlier_matches = self.decode_pairs(
             rows.max(0) as usize,
             cols.max(0) as usize,
             &data.unwrap_or_default(),
-            image_id1 > image_id2,
+            swap,
             what(),
         )?;
-        let config = TwoViewConfig::from_i64(config)
+        let configuration = config_from_colmap_id(config)
             .ok_or_else(|| self.bad(what(), format!("unknown config {config}")))?;
-        let fixed = |b: Option<Vec<u8>>, name: &str| -> Result<Option<Vec<f64>>, FeaturesError> {
+        let fixed = |b: Option<Vec<u8>>,
+                     name: &str,
+                     len: usize|
+         -> Result<Option<Vec<f64>>, PipelineError> {
             match b {
                 None => Ok(None),
                 Some(b) if b.is_empty() => Ok(None),
-                Some(b) if b.len() % 8 == 0 => Ok(Some(
-                    b.chunks_exact(8)
-                        .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-                        .collect(),
-                )),
-                Some(_) => Err(self.bad(what(), format!("{name} blob is not float64s"))),
+                Some(b) => match f64s(&b) {
+                    Some(v) if v.len() == len => Ok(Some(v)),
+                    _ => Err(self.bad(what(), format!("{name} blob is not {len} float64s"))),
+                },
             }
         };
-        let m9 = |v: Option<Vec<f64>>| v.and_then(|v| <[f64; 9]>::try_from(v).ok());
-        Ok(Some(TwoViewGeometry {
+        let m3 = |v: Option<Vec<f64>>| v.map(|v| Matrix3::from_row_slice(&v));
+        let (f, e, h) = (
+            m3(fixed(f, "F", 9)?),
+            m3(fixed(e, "E", 9)?),
+            m3(fixed(h, "H", 9)?),
+        );
+        let pose = match (fixed(q, "qvec", 4)?, fixed(t, "tvec", 3)?) {
+            (Some(q), Some(t)) => {
+                let rotation = quat_from_wxyz([q[0], q[1], q[2], q[3]])
+                    .map_err(|e| self.bad(what(), format!("qvec: {e}")))?;
+                Some(Rigid3::new(rotation, Vector3::new(t[0], t[1], t[2])))
+            }
+            _ => None,
+        };
+        let stats: Option<(i64, i64, i64, Option<f64>)> = if !self.has_stats.get() {
+            None
+        } else {
+            self.conn
+                .query_row(
+                    "SELECT num_inliers_e, num_inliers_f, num_inliers_h, median_tri_angle_deg FROM cairn_two_view_stats WHERE pair_id = ?1",
+                    params![id],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )
+                .optional()
+                .map_err(|e| self.sql(e))?
+        };
+        let count = |v: i64| v.max(0) as usize;
+        Ok(Some(PairGeometry {
+            configuration,
             inlier_matches,
-            config,
-            f: m9(fixed(f, "F")?),
-            e: m9(fixed(e, "E")?),
-            h: m9(fixed(h, "H")?),
-            qvec: fixed(q, "qvec")?.and_then(|v| <[f64; 4]>::try_from(v).ok()),
-            tvec: fixed(t, "tvec")?.and_then(|v| <[f64; 3]>::try_from(v).ok()),
+            f: f.map(|m| if swap { m.transpose() } else { m }),
+            e: e.map(|m| if swap { m.transpose() } else { m }),
+            h: if swap {
+                h.and_then(|m| m.try_inverse())
+            } else {
+                h
+            },
+            cam2_from_cam1: pose.map(|p| if swap { p.inverse() } else { p }),
+            median_tri_angle_deg: stats.and_then(|s| s.3),
+            inlier_counts: stats.map(|(e, f, h, _)| InlierCounts {
+                e: count(e),
+                f: count(f),
+                h: count(h),
+            }),
         }))
     }
 
@@ -663,7 +763,7 @@ impl Database {
         table: &str,
         key: &str,
         id: i64,
-    ) -> Result<Option<(usize, usize, Vec<u8>)>, FeaturesError> {
+    ) -> Result<Option<(usize, usize, Vec<u8>)>, PipelineError> {
         let row: Option<(i64, i64, Option<Vec<u8>>)> = self
             .conn
             .query_row(
@@ -683,11 +783,11 @@ impl Database {
         blob: &[u8],
         swap: bool,
         what: String,
-    ) -> Result<Vec<[u32; 2]>, FeaturesError> {
+    ) -> Result<Vec<(u32, u32)>, PipelineError> {
         if rows == 0 {
             return Ok(Vec::new());
         }
-        if cols != 2 || blob.len() != rows * 8 {
+        if cols != 2 || Some(blob.len()) != rows.checked_mul(8) {
             return Err(self.bad(
                 what,
                 format!("{rows}x{cols} uint32 with a {}-byte blob", blob.len()),
@@ -698,7 +798,7 @@ impl Database {
             .map(|c| {
                 let a = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
                 let b = u32::from_le_bytes([c[4], c[5], c[6], c[7]]);
-                if swap { [b, a] } else { [a, b] }
+                if swap { (b, a) } else { (a, b) }
             })
             .collect())
     }
@@ -708,38 +808,40 @@ fn f64_blob(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-fn pairs_blob(m: &[[u32; 2]], swap: bool) -> Vec<u8> {
+/// The float64s of a blob, `None` when its length is not a multiple of 8.
+fn f64s(blob: &[u8]) -> Option<Vec<f64>> {
+    if !blob.len().is_multiple_of(8) {
+        return None;
+    }
+    Some(
+        blob.chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+            .collect(),
+    )
+}
+
+fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
+    [
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+    ]
+}
+
+fn pairs_blob(m: &[(u32, u32)], swap: bool) -> Vec<u8> {
     let mut blob = Vec::with_capacity(m.len() * 8);
-    for &[a, b] in m {
+    for &(a, b) in m {
         let (a, b) = if swap { (b, a) } else { (a, b) };
         blob.extend_from_slice(&a.to_le_bytes());
         blob.extend_from_slice(&b.to_le_bytes());
     }
     blob
-}
-
-fn transpose(m: &[f64; 9]) -> [f64; 9] {
-    [m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8]]
-}
-
-fn invert3(m: &[f64; 9]) -> Option<[f64; 9]> {
-    let det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6])
-        + m[2] * (m[3] * m[7] - m[4] * m[6]);
-    if det.abs() < 1e-300 || !det.is_finite() {
-        return None;
-    }
-    let i = 1.0 / det;
-    Some([
-        (m[4] * m[8] - m[5] * m[7]) * i,
-        (m[2] * m[7] - m[1] * m[8]) * i,
-        (m[1] * m[5] - m[2] * m[4]) * i,
-        (m[5] * m[6] - m[3] * m[8]) * i,
-        (m[0] * m[8] - m[2] * m[6]) * i,
-        (m[2] * m[3] - m[0] * m[5]) * i,
-        (m[3] * m[7] - m[4] * m[6]) * i,
-        (m[1] * m[6] - m[0] * m[7]) * i,
-        (m[0] * m[4] - m[1] * m[3]) * i,
-    ])
 }
 
 #[cfg(test)]
@@ -748,20 +850,27 @@ mod tests {
 
     #[test]
     fn pair_id_is_colmaps() {
-        assert_eq!(pair_id(1, 2), 2147483649);
-        assert_eq!(pair_id(2, 1), 2147483649);
-        assert_eq!(image_ids_from_pair_id(pair_id(7, 3)), (3, 7));
+        assert_eq!(pair_id(ImageId(1), ImageId(2)), 2147483649);
+        assert_eq!(pair_id(ImageId(2), ImageId(1)), 2147483649);
+        assert_eq!(
+            image_ids_from_pair_id(pair_id(ImageId(7), ImageId(3))),
+            Some((ImageId(3), ImageId(7)))
+        );
     }
 
     #[test]
-    fn invert_is_inverse() {
-        let m = [2.0, 0.5, 1.0, 0.1, 1.5, -3.0, 1e-3, 2e-4, 1.0];
-        let i = invert3(&m).unwrap();
-        for r in 0..3 {
-            for c in 0..3 {
-                let v: f64 = (0..3).map(|k| m[r * 3 + k] * i[k * 3 + c]).sum();
-                assert!((v - if r == c { 1.0 } else { 0.0 }).abs() < 1e-12);
-            }
+    fn configurations_round_trip_through_colmaps_numbers() {
+        use TwoViewConfiguration::*;
+        for c in [
+            Degenerate,
+            Calibrated,
+            Uncalibrated,
+            Planar,
+            Panoramic,
+            PlanarOrPanoramic,
+        ] {
+            assert_eq!(config_from_colmap_id(colmap_config_id(c)), Some(c));
         }
+        assert_eq!(config_from_colmap_id(9), None);
     }
 }

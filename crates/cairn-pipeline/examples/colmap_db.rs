@@ -1,12 +1,13 @@
 //! Writes a COLMAP database for a folder of images: SIFT, exhaustive (or sequential) matching, geometric
-//! verification. `cargo run -p cairn-features --release --example colmap_db -- IMAGES DB [--sequential N]
+//! verification. `cargo run -p cairn-pipeline --release --example colmap_db -- IMAGES DB [--sequential N]
 //! [--no-verify]`
 
 use std::path::PathBuf;
 
+use cairn_core::NoProgress;
 use cairn_features::pairs::PairSelection;
-use cairn_features::pipeline::{CameraOptions, extract_folder, match_database};
-use cairn_features::{Database, MatchOptions, SiftOptions, verify_database};
+use cairn_features::{MatchOptions, SiftOptions};
+use cairn_pipeline::{CameraOptions, Database, extract_folder, match_database, verify_database};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -36,13 +37,12 @@ fn main() {
         eprintln!("{e}");
         std::process::exit(1)
     });
-    let quiet = |_: usize, _: usize| {};
     let ex = extract_folder(
         &images,
         &mut db,
         &SiftOptions::default(),
         &CameraOptions::default(),
-        &quiet,
+        &NoProgress,
     )
     .expect("extract");
     for e in &ex.failed {
@@ -55,13 +55,14 @@ fn main() {
         ex.seconds,
         1e3 * ex.seconds / ex.images.max(1) as f64
     );
-    let m = match_database(&mut db, &selection, &MatchOptions::default(), &quiet).expect("match");
+    let m =
+        match_database(&mut db, &selection, &MatchOptions::default(), &NoProgress).expect("match");
     println!(
         "matching: {} pairs, {} matches, {:.2} s",
         m.pairs, m.matches, m.seconds
     );
     if verify {
-        let v = verify_database(&mut db, &Default::default(), &quiet).expect("verify");
+        let v = verify_database(&mut db, &Default::default(), 0, &NoProgress).expect("verify");
         println!(
             "verification: {} pairs, {} verified, {} inlier matches, {:.2} s",
             v.pairs, v.verified_pairs, v.inlier_matches, v.seconds

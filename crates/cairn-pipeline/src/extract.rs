@@ -1,20 +1,18 @@
-//! The two database stages the `cairn features` / `cairn match` commands run: extract every image of a
-//! folder into a database, and match the database's images over a pair selection.
+//! Feature extraction: every image of a folder into the database (cameras, images, SIFT keypoints and
+//! descriptors), re-using what an earlier run stored.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cairn_core::CameraModel;
+use cairn_core::{Camera, CameraId, CameraModel, Progress, Stage};
+use cairn_features::exif::{ExifFocal, read_exif_focal};
+use cairn_features::image::{colors_at, gray_of, load_image};
+use cairn_features::{FeatureKeypoint, Features, FeaturesError, SiftOptions, extract_sift};
 use rayon::prelude::*;
 
-use crate::FeaturesError;
+use crate::PipelineError;
 use crate::database::Database;
-use crate::exif::{ExifFocal, read_exif_focal};
-use crate::image::{colors_at, gray_of, load_image};
-use crate::matching::{DescriptorMatrix, MatchOptions, match_descriptors};
-use crate::pairs::PairSelection;
-use crate::sift::{Features, SiftOptions, extract_sift};
 
 /// File extensions read as images (compared case-insensitively).
 pub const IMAGE_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "pgm", "ppm", "pnm"];
@@ -61,8 +59,8 @@ pub struct ExtractReport {
 }
 
 /// The image files of `dir` in name order, and the other files.
-pub fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), FeaturesError> {
-    let io = |source| FeaturesError::Io {
+pub fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), PipelineError> {
+    let io = |source| PipelineError::Io {
         path: dir.to_path_buf(),
         source,
     };
@@ -89,15 +87,24 @@ pub fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), FeaturesE
 }
 
 /// Extracts SIFT from every image of `dir` and stores cameras, images, keypoints and descriptors in `db`.
-/// Images are named by their file name. `progress(done, total)` is called after each image.
+/// Images are named by their file name; those already in the database are left as they are. Reports
+/// [`Stage::Features`], one unit per image.
 pub fn extract_folder(
     dir: &Path,
     db: &mut Database,
     sift: &SiftOptions,
     cams: &CameraOptions,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<ExtractReport, FeaturesError> {
+    progress: &dyn Progress,
+) -> Result<ExtractReport, PipelineError> {
     sift.validate()?;
+    if let Some(p) = &cams.params {
+        cams.model
+            .validate_params(p)
+            .map_err(|e| PipelineError::InvalidOption {
+                name: "camera_params",
+                reason: e.to_string(),
+            })?;
+    }
     let t0 = Instant::now();
     let (paths, others) = list_images(dir)?;
     let mut report = ExtractReport {
@@ -114,7 +121,22 @@ pub fn extract_folder(
         }
     }
     let total = todo.len();
-    let mut shared_camera: Option<(i64, usize, usize)> = None;
+    progress.begin(Stage::Features, total as u64);
+    // A shared camera of an earlier run is this run's too (a run killed half-way must not leave two).
+    let mut shared_camera: Option<(CameraId, usize, usize)> = None;
+    if cams.single_camera
+        && let Some(first) = db.images()?.first()
+        && let Some(c) = db
+            .cameras()?
+            .iter()
+            .find(|c| c.camera.id == first.camera_id)
+    {
+        shared_camera = Some((
+            c.camera.id,
+            c.camera.width as usize,
+            c.camera.height as usize,
+        ));
+    }
     // Chunks bound memory (one scale space per thread) while keeping every core busy; results are written
     // in name order, so ids do not depend on thread timing.
     let chunk = 2 * rayon::current_num_threads().max(1);
@@ -136,7 +158,7 @@ pub fn extract_folder(
         db.transaction(|db| {
             for ((name, _), (res, exif)) in batch.iter().zip(results) {
                 done += 1;
-                progress(done, total);
+                progress.advance_to(done as u64);
                 let (f, colors) = match res {
                     Ok(r) => r,
                     Err(e) => {
@@ -147,7 +169,7 @@ pub fn extract_folder(
                 let camera_id = match shared_camera {
                     Some((id, w, h)) if cams.single_camera => {
                         if (w, h) != (f.width, f.height) {
-                            return Err(FeaturesError::InvalidOption {
+                            return Err(PipelineError::InvalidOption {
                                 name: "single_camera",
                                 reason: format!(
                                     "image {name} is {}x{}, the shared camera {w}x{h}",
@@ -160,15 +182,7 @@ pub fn extract_folder(
                     _ => {
                         let exif_focal = exif.and_then(|e| e.focal_px(f.width, f.height, None));
                         let params = match &cams.params {
-                            Some(p) => {
-                                cams.model.validate_params(p).map_err(|e| {
-                                    FeaturesError::InvalidOption {
-                                        name: "camera_params",
-                                        reason: e.to_string(),
-                                    }
-                                })?;
-                                p.clone()
-                            }
+                            Some(p) => p.clone(),
                             None => cams.model.default_params(
                                 exif_focal.unwrap_or(1.2 * f.width.max(f.height) as f64),
                                 f.width as u64,
@@ -178,19 +192,21 @@ pub fn extract_folder(
                         if cams.params.is_none() && exif_focal.is_some() {
                             report.exif_focal += 1;
                         }
-                        let id = db.add_camera(
-                            cams.model.colmap_id(),
+                        let camera = Camera::new(
+                            CameraId(0),
+                            cams.model,
                             f.width as u64,
                             f.height as u64,
-                            &params,
-                            cams.params.is_some() || exif_focal.is_some(),
+                            params,
                         )?;
+                        let id =
+                            db.add_camera(&camera, cams.params.is_some() || exif_focal.is_some())?;
                         shared_camera = Some((id, f.width, f.height));
                         id
                     }
                 };
                 let image_id = db.add_image(name, camera_id)?;
-                let kps: Vec<[f32; 6]> = f.keypoints.iter().map(|k| k.to_affine()).collect();
+                let kps: Vec<FeatureKeypoint> = f.keypoints.iter().map(|k| k.to_affine()).collect();
                 db.write_keypoints(image_id, &kps)?;
                 db.write_descriptors(image_id, &f.descriptors)?;
                 report.images += 1;
@@ -200,6 +216,7 @@ pub fn extract_folder(
             Ok(())
         })?;
     }
+    progress.end();
     report.seconds = t0.elapsed().as_secs_f64();
     Ok(report)
 }
@@ -208,59 +225,4 @@ fn file_name(p: &Path) -> String {
     p.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| p.display().to_string())
-}
-
-/// What [`match_database`] did.
-#[derive(Debug, Default)]
-pub struct MatchReport {
-    pub images: usize,
-    pub pairs: usize,
-    pub matches: usize,
-    pub seconds: f64,
-}
-
-/// Matches the database's images (in id order) over `selection` and writes the putative matches.
-pub fn match_database(
-    db: &mut Database,
-    selection: &PairSelection,
-    opts: &MatchOptions,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<MatchReport, FeaturesError> {
-    opts.validate()?;
-    let t0 = Instant::now();
-    let images = db.images()?;
-    let mats: Vec<DescriptorMatrix> = images
-        .iter()
-        .map(|im| DescriptorMatrix::from_u8(&db.read_descriptors(im.image_id)?))
-        .collect::<Result<_, _>>()?;
-    let pairs = selection.pairs(images.len());
-    let total = pairs.len();
-    let mut report = MatchReport {
-        images: images.len(),
-        ..Default::default()
-    };
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    // Batches of pairs keep the written order fixed and the memory of pending results small.
-    for batch in pairs.chunks(64) {
-        let results: Vec<Result<Vec<[u32; 2]>, FeaturesError>> = batch
-            .par_iter()
-            .map(|&(i, j)| {
-                let m = match_descriptors(&mats[i], &mats[j], opts);
-                let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                progress(d, total);
-                m
-            })
-            .collect();
-        db.transaction(|db| {
-            for (&(i, j), m) in batch.iter().zip(results) {
-                let m = m?;
-                db.write_matches(images[i].image_id, images[j].image_id, &m)?;
-                report.pairs += 1;
-                report.matches += m.len();
-            }
-            Ok(())
-        })?;
-    }
-    report.seconds = t0.elapsed().as_secs_f64();
-    Ok(report)
 }

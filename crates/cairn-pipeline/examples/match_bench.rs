@@ -1,5 +1,5 @@
 //! Times descriptor matching alone over every pair of a database's images (no writes):
-//! `cargo run -p cairn-features --release --example match_bench -- DB [REPEATS] [KERNEL]` with KERNEL one of
+//! `cargo run -p cairn-pipeline --release --example match_bench -- DB [REPEATS] [KERNEL]` with KERNEL one of
 //! `detect` (default), `portable`, `avx2`, `avx512`, `reference` (the f32 matrix product), or `check`: every kernel against the reference on every pair.
 
 use std::path::PathBuf;
@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use cairn_features::pairs::exhaustive_pairs;
 use cairn_features::{
-    Database, DescriptorMatrix, Kernel, MatchOptions, match_descriptors_reference,
-    match_descriptors_with,
+    DescriptorMatrix, Kernel, MatchOptions, match_descriptors_reference, match_descriptors_with,
 };
+use cairn_pipeline::Database;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -26,8 +26,7 @@ fn main() {
     let mats: Vec<DescriptorMatrix> = images
         .iter()
         .map(|im| {
-            DescriptorMatrix::from_u8(&db.read_descriptors(im.image_id).expect("read"))
-                .expect("len")
+            DescriptorMatrix::from_u8(&db.read_descriptors(im.id).expect("read")).expect("len")
         })
         .collect();
     let pairs = exhaustive_pairs(mats.len());

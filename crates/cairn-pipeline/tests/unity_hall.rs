@@ -2,10 +2,9 @@
 //! the mean reprojection error after bundle adjustment is below 1 px, and every rotation is within 0.5° of
 //! COLMAP 3.8's on the same images with the same K (after Sim(3) alignment of the camera centres).
 
-use cairn_core::{Camera, CameraId, CameraModel};
 use cairn_io::colmap::read_model;
-use cairn_io::course::{read_calibration, read_course_matches};
-use cairn_sfm::{InputImage, Mapper, MapperOptions, MatchGraph, PairInput};
+use cairn_pipeline::course::read_course;
+use cairn_sfm::{Mapper, MapperOptions};
 use cairn_testkit::{compare, data::dataset, rotation_angle_deg};
 use nalgebra::{Matrix3, UnitQuaternion};
 
@@ -17,43 +16,10 @@ fn unity_hall_matches_colmap() {
     let Some(reference) = dataset("colmap-reference/unity-hall-colmap-3.8") else {
         return;
     };
-    let course = read_course_matches(&dir, 5).unwrap();
-    let [fx, fy, cx, cy] = read_calibration(&dir.join("calibration.txt")).unwrap();
-    let camera = Camera::new(
-        CameraId(1),
-        CameraModel::Pinhole,
-        800,
-        600,
-        vec![fx, fy, cx, cy],
-    )
-    .unwrap();
-    let input = MatchGraph {
-        cameras: vec![camera],
-        images: course
-            .keypoints
-            .iter()
-            .map(|(id, kps)| InputImage {
-                id: *id,
-                name: format!("{}.png", id.0),
-                camera_id: CameraId(1),
-                keypoints: kps.xy.clone(),
-                colors: kps.colors.clone(),
-            })
-            .collect(),
-        pairs: course
-            .pairs
-            .iter()
-            .map(|p| PairInput {
-                image_a: p.image_a,
-                image_b: p.image_b,
-                matches: p.matches.clone(),
-                verified: false,
-            })
-            .collect(),
-    };
+    let input = read_course(&dir, &dir.join("calibration.txt"), None, Some(5)).unwrap();
     let out = Mapper::new(MapperOptions::default())
         .unwrap()
-        .run(&input)
+        .run(&input.graph)
         .unwrap();
     let s = &out.summary;
     eprintln!("{}", serde_json_like(s));

@@ -1,0 +1,50 @@
+//! The one error type of `cairn-pipeline`: a stage's error keeps its type; the pipeline's own say which
+//! file, record or option is wrong.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("invalid option {name}: {reason}")]
+    InvalidOption { name: &'static str, reason: String },
+    #[error("{}: not a COLMAP database: {reason} (the file is left untouched)", path.display())]
+    NotColmapDatabase { path: PathBuf, reason: String },
+    #[error("database {}: {source}", path.display())]
+    Sqlite {
+        path: PathBuf,
+        #[source]
+        source: rusqlite::Error,
+    },
+    #[error("database {}: {what}: {reason}", path.display())]
+    BadRecord {
+        path: PathBuf,
+        what: String,
+        reason: String,
+    },
+    #[error("{}: no ground-truth cameras", path.display())]
+    EmptyGroundTruth { path: PathBuf },
+    #[error("{}: no readable images (PNG, JPEG, PGM, PPM){details}", path.display())]
+    NoImages { path: PathBuf, details: String },
+    #[error(transparent)]
+    Features(#[from] cairn_features::FeaturesError),
+    #[error(transparent)]
+    Geometry(#[from] cairn_geometry::GeometryError),
+    #[error(transparent)]
+    Sfm(#[from] cairn_sfm::SfmError),
+    #[error(transparent)]
+    Optim(#[from] cairn_optim::OptimError),
+    #[error(transparent)]
+    File(#[from] cairn_io::IoError),
+    #[error(transparent)]
+    Core(#[from] cairn_core::CoreError),
+    #[error(transparent)]
+    Scene(#[from] cairn_scene::SceneError),
+}

@@ -1,0 +1,82 @@
+//! # cairn-pipeline: where the stages meet
+//!
+//! Like COLMAP's controllers, this crate wires the stage crates into the pipeline and is the one place
+//! that does: the binary, the tests, the Python package and cluster jobs call these functions instead of
+//! copying them.
+//!
+//! - [`Workspace`]: one folder in COLMAP's layout (`images/`, `database.db`, `sparse/N`, `dense/N`, `report/`).
+//! - [`database`]: the features and matches database in COLMAP's SQLite schema, with typed ids.
+//! - [`extract_folder`]: a folder of photos into the database (SIFT, cameras from EXIF or given).
+//! - [`match_database`]: descriptor matching over a pair selection.
+//! - [`verify_database`]: geometric verification of the matched pairs (`cairn-sfm`'s one verification),
+//!   seeded, whose stored geometry the mapper then uses as it is.
+//! - [`reconstruct`]: photos to COLMAP models, PLY clouds and a report, re-using what the database holds.
+//! - [`evaluate`]: a model against ground-truth cameras (rotation and centre errors, relative-pose AUC).
+//! - [`course`]: the course route, calibrated images with precomputed matches, and its figures.
+//! - [`bal`]: bundle adjustment of BAL problems.
+//! - [`figures`]: keypoints and verified matches drawn for looking at the database stages.
+
+//!
+//! Every stage takes an options struct with documented defaults, returns a typed report, reports
+//! progress through [`cairn_core::Progress`], and draws every random choice from the caller's seed.
+//!
+//! ```no_run
+//! use cairn_core::NoProgress;
+//! use cairn_pipeline::{ReconstructOptions, Workspace, reconstruct};
+//!
+//! let workspace = Workspace::create("out")?;
+//! let out = reconstruct("photos".as_ref(), &workspace, &ReconstructOptions::default(), &NoProgress)?;
+//! for model in &out.models {
+//!     println!("{} images, {} points", model.num_reg_images(), model.num_points3d());
+//! }
+//! # Ok::<(), cairn_pipeline::PipelineError>(())
+//! ```
+
+pub mod bal;
+pub mod course;
+pub mod database;
+mod error;
+pub mod evaluate;
+mod extract;
+pub mod figures;
+mod matching;
+pub mod reconstruct;
+mod verify;
+mod workspace;
+
+use std::path::Path;
+
+pub use database::Database;
+pub use error::PipelineError;
+pub use evaluate::{Align, Evaluation, evaluate_model, evaluate_reconstruction};
+pub use extract::{CameraOptions, ExtractReport, IMAGE_EXTENSIONS, extract_folder, list_images};
+pub use matching::{MatchReport, match_database};
+pub use reconstruct::{
+    ReconstructOptions, ReconstructOutput, ReconstructReport, reconstruct, write_sparse_model,
+};
+pub use verify::{VerifyReport, verify_database};
+pub use workspace::Workspace;
+
+/// Writes `value` as pretty JSON to `path` through a temporary file renamed into place, creating the
+/// folder.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), PipelineError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    let json = serde_json::to_string_pretty(value).map_err(|e| PipelineError::InvalidOption {
+        name: "report",
+        reason: e.to_string(),
+    })?;
+    cairn_io::write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(json.as_bytes())
+            .map_err(|e| cairn_io::IoError::Io {
+                path: path.to_path_buf(),
+                source: e,
+            })
+    })?;
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! Progress drawing: the library reports through `cairn_core::Progress`; this draws a bar per stage with
+//! its rate and ETA on a terminal (indicatif draws nothing when stderr is not one), and nothing with `-q`.
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use cairn_core::{Progress, Stage};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Draws one bar per stage on stderr; `quiet` draws nothing.
+pub struct Bars {
+    quiet: bool,
+    bar: Mutex<Option<ProgressBar>>,
+}
+
+impl Bars {
+    pub fn new(quiet: bool) -> Self {
+        Self {
+            quiet,
+            bar: Mutex::new(None),
+        }
+    }
+
+    fn with_bar(&self, f: impl FnOnce(&ProgressBar)) {
+        if let Ok(guard) = self.bar.lock()
+            && let Some(bar) = guard.as_ref()
+        {
+            f(bar);
+        }
+    }
+}
+
+impl Progress for Bars {
+    fn begin(&self, stage: Stage, total: u64) {
+        if self.quiet {
+            return;
+        }
+        let bar = if total == 0 {
+            let bar = ProgressBar::new_spinner();
+            bar.set_style(
+                ProgressStyle::with_template("{prefix:>13} {spinner} {elapsed_precise} {msg}")
+                    .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+            );
+            bar
+        } else {
+            let bar = ProgressBar::new(total);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix:>13} {bar:30} {pos}/{len} {elapsed_precise} eta {eta} {msg}",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            bar
+        };
+        bar.set_prefix(stage.name());
+        bar.enable_steady_tick(Duration::from_millis(200));
+        if let Ok(mut guard) = self.bar.lock()
+            && let Some(old) = guard.replace(bar)
+        {
+            old.finish_and_clear();
+        }
+    }
+
+    fn advance_to(&self, done: u64) {
+        // Workers finish out of order: the bar only moves forward.
+        self.with_bar(|bar| {
+            if done > bar.position() {
+                bar.set_position(done);
+            }
+        });
+    }
+
+    fn set_total(&self, total: u64) {
+        self.with_bar(|bar| bar.set_length(total));
+    }
+
+    fn note(&self, message: &str) {
+        self.with_bar(|bar| bar.set_message(message.to_string()));
+    }
+
+    fn end(&self) {
+        if let Ok(mut guard) = self.bar.lock()
+            && let Some(bar) = guard.take()
+        {
+            bar.finish_and_clear();
+        }
+    }
+}
