@@ -41,6 +41,7 @@ mod compare;
 mod config;
 pub mod data;
 mod error;
+mod render;
 mod scene;
 mod transform;
 
@@ -51,6 +52,11 @@ pub use config::{
     CameraLayout, PointLayout, RANDOM_PLANE_CAP_DEG, RING_ELEVATION_DEG, SceneConfig,
 };
 pub use error::TestkitError;
+pub use render::{
+    DEMO_RING_ELEVATION_DEG, DEMO_RING_RADIUS, Hit, Light, MAX_SAMPLES_PER_AXIS, Material,
+    NO_PRIMITIVE, Primitive, RenderOptions, RenderScene, RenderedView, Shape, View, demo_views,
+    views_reconstruction,
+};
 pub use scene::{Correspondence, Keypoint, SyntheticImage, SyntheticScene, gaussian_pair};
 pub use transform::{
     Perturbation, perturb, random_sim3, random_unit_vector, transform_reconstruction,
