@@ -513,8 +513,9 @@ fn demo_views_make_a_ring_truth() {
 
 /// The demo's photos: most pixels textured, nearly all of them see something, and 12 views of 1024 × 768
 /// render in seconds (printed; run with `--nocapture`; `CAIRN_RENDER_SAMPLES=n` renders `n × n` samples per
-/// pixel). With `CAIRN_RENDER_DIR` set, writes the PNGs there (and always writes the first into the
-/// target's temporary directory).
+/// pixel). With `CAIRN_RENDER_DIR` set, writes the PNGs to its `images/` and the true cameras and poses as
+/// a COLMAP text model to its `truth/` (and always writes the first photo into the target's temporary
+/// directory).
 #[test]
 fn demo_photos_render_quickly() {
     let scene = RenderScene::demo(0).expect("scene");
@@ -553,9 +554,57 @@ fn demo_photos_render_quickly() {
     write_png(&photos[0], &tmp.join("render_demo_0001.png"));
     if let Some(dir) = std::env::var_os("CAIRN_RENDER_DIR") {
         let dir = Path::new(&dir);
-        std::fs::create_dir_all(dir).expect("create dir");
+        let (images, truth) = (dir.join("images"), dir.join("truth"));
+        std::fs::create_dir_all(&images).expect("create dir");
         for (view, photo) in views.iter().zip(&photos) {
-            write_png(photo, &dir.join(&view.name));
+            write_png(photo, &images.join(&view.name));
         }
+        write_colmap_text(&views, &truth);
     }
+}
+
+/// The true cameras and poses as a COLMAP text model (no points), for `cairn evaluate --format colmap`.
+fn write_colmap_text(views: &[View], dir: &Path) {
+    use std::fmt::Write;
+    std::fs::create_dir_all(dir).expect("create dir");
+    let mut cameras = String::new();
+    let mut images = String::new();
+    for (i, view) in views.iter().enumerate() {
+        let c = &view.camera;
+        if i == 0 || views[i - 1].camera.id != c.id {
+            let params: Vec<String> = c.params.iter().map(|p| format!("{p:.17}")).collect();
+            writeln!(
+                cameras,
+                "{} {} {} {} {}",
+                c.id.0,
+                c.model.name(),
+                c.width,
+                c.height,
+                params.join(" ")
+            )
+            .expect("string");
+        }
+        let (q, t) = (
+            view.cam_from_world.rotation,
+            view.cam_from_world.translation,
+        );
+        writeln!(
+            images,
+            "{} {:.17} {:.17} {:.17} {:.17} {:.17} {:.17} {:.17} {} {}\n",
+            i + 1,
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            t.x,
+            t.y,
+            t.z,
+            c.id.0,
+            view.name
+        )
+        .expect("string");
+    }
+    std::fs::write(dir.join("cameras.txt"), cameras).expect("write");
+    std::fs::write(dir.join("images.txt"), images).expect("write");
+    std::fs::write(dir.join("points3D.txt"), "").expect("write");
 }
