@@ -1299,8 +1299,10 @@ fn splitmix64(x: u64) -> u64 {
 
 // ---- cameras ----
 
-/// How far from the scene's centre the [`demo_views`] ring runs, and at what elevation (degrees).
+/// How far from the scene's centre the [`demo_views`] cameras are, before their ±4 % jitter.
 pub const DEMO_RING_RADIUS: f64 = 9.0;
+/// How far above the ground the [`demo_views`] cameras are, seen from the centre, in degrees, before
+/// their ±3° jitter: high enough that the ground is not seen edge-on and the objects hide little of it.
 pub const DEMO_RING_ELEVATION_DEG: f64 = 30.0;
 
 /// `num_views` cameras on a ring around [`RenderScene::demo`]: centres [`DEMO_RING_RADIUS`] (±4 %) from the
