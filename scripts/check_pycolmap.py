@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Checks that pycolmap loads models written by Cairn with the statistics Cairn reports.
 
-Runs `cairn demo` (a synthetic scene) and `cairn model convert` of COLMAP's Unity Hall model, then loads
+Runs `cairn demo --keypoints` (a synthetic scene) and `cairn model convert` of COLMAP's Unity Hall model, then loads
 each written model (binary and text) with pycolmap and compares cameras, registered images, points,
 observations and mean track length with `cairn model stats --json`. Needs `pip install pycolmap`.
 """
@@ -73,7 +73,7 @@ def main():
         models = []
         for model in ["SIMPLE_RADIAL", "OPENCV", "OPENCV_FISHEYE", "FULL_OPENCV"]:
             out = tmp / f"demo-{model}"
-            cairn("demo", "--out", out, "--camera-model", model, "--cameras", "8", "--points", "500")
+            cairn("demo", "--keypoints", "--out", out, "--camera-model", model, "--cameras", "8", "--points", "500")
             models.append(out / "sparse" / "0")
         unity = DATA / "colmap-reference" / "unity-hall-colmap-3.8" / "bin"
         if unity.is_dir():

@@ -4,8 +4,10 @@
 intrinsics given and held fixed where the dataset has them. Both models are scored by `cairn evaluate`
 against the ground truth (Sim(3) on the camera centres, rotation errors, relative-pose AUC).
 
-Usage (from the repository root):  python3 bench/reconstruct/run.py [dataset ...]
+Usage (from the repository root):  python3 bench/reconstruct/run.py [--baseline BIN] [--no-colmap] [dataset ...]
   datasets: temple herzjesu castle unity (default: all). Needs `pip install pycolmap` (4.2.1).
+  --baseline BIN also runs another build of `cairn` (an earlier commit's) on the same images in the same run,
+  for before/after figures; --no-colmap leaves COLMAP out.
   CAIRN_DATA overrides ../shared/data. Timings on a shared machine vary by about ±30 %: compare within a run.
 """
 import json
@@ -58,10 +60,10 @@ def evaluate(model_dir, gt):
     return json.loads(r.stdout)
 
 
-def run_cairn(name, images, work):
+def run_cairn(name, images, work, binary=CAIRN, tag="cairn"):
     _, model, params, gt, _ = DATASETS[name]
-    out = work / f"cairn-{name}"
-    cmd = [str(CAIRN), "reconstruct", "--images", str(images), "--out", str(out), "--camera-model", model,
+    out = work / f"{tag}-{name}"
+    cmd = [str(binary), "reconstruct", "--images", str(images), "--out", str(out), "--camera-model", model,
            "--single-camera"]
     if params:
         cmd += ["--camera-params", params]
@@ -125,26 +127,44 @@ def fmt(r, n):
     return s + f", {r['seconds']:.1f} s"
 
 
+def stages(r):
+    return json.dumps({k: round(v, 2) for k, v in r.get("stages", {}).items()})
+
+
 def main():
-    names = sys.argv[1:] or list(DATASETS)
+    args = sys.argv[1:]
+    baseline, colmap = None, True
+    if "--baseline" in args:
+        i = args.index("--baseline")
+        baseline = Path(args[i + 1]).resolve()
+        del args[i:i + 2]
+    if "--no-colmap" in args:
+        args.remove("--no-colmap")
+        colmap = False
+    names = args or list(DATASETS)
     subprocess.run(["cargo", "build", "-q", "--release", "-p", "cairn"], cwd=ROOT, check=True)
     work = Path(tempfile.mkdtemp(prefix="cairn-reconstruct-"))
     rows = []
     for name in names:
         images = image_folder(name, work)
         n = sum(1 for p in images.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        b = None
+        if baseline:
+            b = run_cairn(name, images, work, baseline, "baseline")
+            print(f"[{name}] baseline {fmt(b, n)}  stages {stages(b)}", flush=True)
         c = run_cairn(name, images, work)
-        print(f"[{name}] cairn  {fmt(c, n)}  stages {json.dumps({k: round(v, 2) for k, v in c.get('stages', {}).items()})}",
-              flush=True)
-        k = run_colmap(name, images, work)
-        print(f"[{name}] colmap {fmt(k, n)}  stages {json.dumps({k2: round(v, 2) for k2, v in k.get('stages', {}).items()})}",
-              flush=True)
-        rows.append((name, n, c, k))
+        print(f"[{name}] cairn  {fmt(c, n)}  stages {stages(c)}", flush=True)
+        k = None
+        if colmap:
+            k = run_colmap(name, images, work)
+            print(f"[{name}] colmap {fmt(k, n)}  stages {stages(k)}", flush=True)
+        rows.append((name, n, c, k, b))
     print()
-    print("| data | COLMAP 4.2.1 | Cairn | Cairn / COLMAP time |")
-    print("|---|---|---|---|")
-    for name, n, c, k in rows:
-        print(f"| {name} | {fmt(k, n)} | {fmt(c, n)} | {c['seconds'] / k['seconds']:.2f} |")
+    print("| data | COLMAP 4.2.1 | baseline | Cairn | Cairn / COLMAP time | Cairn / baseline time |")
+    print("|---|---|---|---|---|---|")
+    for name, n, c, k, b in rows:
+        ratio = lambda x: f"{c['seconds'] / x['seconds']:.2f}" if x else "-"
+        print(f"| {name} | {fmt(k, n) if k else '-'} | {fmt(b, n) if b else '-'} | {fmt(c, n)} | {ratio(k)} | {ratio(b)} |")
     print(f"(outputs in {work})")
 
 

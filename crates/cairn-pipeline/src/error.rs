@@ -47,4 +47,7 @@ pub enum PipelineError {
     Core(#[from] cairn_core::CoreError),
     #[error(transparent)]
     Scene(#[from] cairn_scene::SceneError),
+    #[cfg(feature = "demo")]
+    #[error("demo scene: {0}")]
+    Testkit(#[from] cairn_testkit::TestkitError),
 }

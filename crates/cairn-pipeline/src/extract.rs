@@ -155,17 +155,20 @@ pub fn extract_folder(
                 (extracted, exif)
             })
             .collect();
-        db.transaction(|db| {
-            for ((name, _), (res, exif)) in batch.iter().zip(results) {
-                done += 1;
-                progress.advance_to(done as u64);
-                let (f, colors) = match res {
-                    Ok(r) => r,
-                    Err(e) => {
-                        report.failed.push(e);
-                        continue;
-                    }
-                };
+        for ((name, _), (res, exif)) in batch.iter().zip(results) {
+            done += 1;
+            progress.advance_to(done as u64);
+            let (f, colors) = match res {
+                Ok(r) => r,
+                Err(e) => {
+                    report.failed.push(e);
+                    continue;
+                }
+            };
+            // One transaction per image: a killed run keeps every image it finished, a camera is never
+            // stored without its image, and the file does not depend on how many images a batch held
+            // (the number of threads).
+            db.transaction(|db| {
                 let camera_id = match shared_camera {
                     Some((id, w, h)) if cams.single_camera => {
                         if (w, h) != (f.width, f.height) {
@@ -212,9 +215,9 @@ pub fn extract_folder(
                 report.images += 1;
                 report.keypoints += f.len();
                 report.colors.insert(name.clone(), colors);
-            }
-            Ok(())
-        })?;
+                Ok(())
+            })?;
+        }
     }
     progress.end();
     report.seconds = t0.elapsed().as_secs_f64();

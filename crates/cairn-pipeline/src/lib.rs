@@ -14,6 +14,7 @@
 //! - [`evaluate`]: a model against ground-truth cameras (rotation and centre errors, relative-pose AUC).
 //! - [`course`]: the course route, calibrated images with precomputed matches, and its figures.
 //! - [`bal`]: bundle adjustment of BAL problems.
+//! - `demo` (feature `demo`): the pipeline on rendered photos with known cameras, and the keypoint-level demo.
 //! - [`figures`]: keypoints and verified matches drawn for looking at the database stages.
 
 //!
@@ -35,6 +36,8 @@
 pub mod bal;
 pub mod course;
 pub mod database;
+#[cfg(feature = "demo")]
+pub mod demo;
 mod error;
 pub mod evaluate;
 mod extract;

@@ -40,9 +40,7 @@ fn extraction_takes_the_exif_focal_length_as_a_known_prior() {
         max_image_size: 640,
         ..Default::default()
     };
-    let r =
-        extract_folder(&images, &mut db, &sift, &Default::default(), &NoProgress)
-            .unwrap();
+    let r = extract_folder(&images, &mut db, &sift, &Default::default(), &NoProgress).unwrap();
     assert_eq!((r.images, r.exif_focal), (2, 1));
     let cams = db.cameras().unwrap();
     let castle = cams

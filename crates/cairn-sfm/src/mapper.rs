@@ -450,6 +450,7 @@ impl Mapper {
             state.rec = rec;
             state.gauge = gauge;
             initial_report = Some(report);
+            progress.advance_to(2);
         }
         seconds.initial_pair = lap();
         for vp in &verified {

@@ -65,7 +65,7 @@ use std::f64::consts::TAU;
 
 use cairn_core::{Camera, CameraId, CameraModel, ImageId, Rigid3};
 use cairn_scene::{Image, Reconstruction};
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -646,14 +646,23 @@ impl RenderScene {
         views
             .iter()
             .enumerate()
-            .map(|(i, view)| {
-                let options = RenderOptions {
-                    seed: splitmix64(options.seed ^ splitmix64(i as u64 + 1)),
-                    ..options.clone()
-                };
-                self.render(&view.camera, &view.cam_from_world, &options)
-            })
+            .map(|(i, view)| self.render_view(view, i, options))
             .collect()
+    }
+
+    /// View `index` of a set, as [`RenderScene::render_views`] renders it (its own seed derived from the
+    /// options' and the index), for callers that want the photos one at a time.
+    pub fn render_view(
+        &self,
+        view: &View,
+        index: usize,
+        options: &RenderOptions,
+    ) -> Result<RenderedView, TestkitError> {
+        let options = RenderOptions {
+            seed: splitmix64(options.seed ^ splitmix64(index as u64 + 1)),
+            ..options.clone()
+        };
+        self.render(&view.camera, &view.cam_from_world, &options)
     }
 
     /// The nearest hit with `t` in `(RAY_EPSILON, t_max)`: its `t` and primitive index.
@@ -1368,7 +1377,7 @@ pub fn demo_views(
                 &Vector3::z_axis(),
                 deg(rng.random_range(-2.0..2.0)),
             );
-            let upright = look_at(&center, &target);
+            let upright = crate::scene::look_at(&center, &target);
             View {
                 name: format!("image{:04}.png", i + 1),
                 camera: camera.clone(),
@@ -1406,21 +1415,6 @@ pub fn views_reconstruction(views: &[View]) -> Result<Reconstruction, TestkitErr
         ))?;
     }
     Ok(rec)
-}
-
-/// The pose of an upright camera (image `y` as close to world `-z` as it can be) at `center` looking at
-/// `target`.
-fn look_at(center: &Vector3<f64>, target: &Vector3<f64>) -> Rigid3 {
-    let z = (target - center).normalize();
-    let mut x = z.cross(&Vector3::z());
-    if x.norm() < 1e-6 {
-        x = z.cross(&Vector3::y());
-    }
-    let x = x.normalize();
-    let y = z.cross(&x);
-    let m = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
-    Rigid3::from_center(rotation, center)
 }
 
 #[cfg(test)]

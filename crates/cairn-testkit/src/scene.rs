@@ -453,7 +453,7 @@ fn generate_poses(config: &SceneConfig) -> Vec<Rigid3> {
 }
 
 /// The pose of an upright camera at `center` looking at `target` (`target != center`).
-fn look_at(center: &Vector3<f64>, target: &Vector3<f64>) -> Rigid3 {
+pub(crate) fn look_at(center: &Vector3<f64>, target: &Vector3<f64>) -> Rigid3 {
     let z = (target - center).normalize();
     // x right = forward × up, with up = +z; looking straight up or down, any horizontal x will do.
     let mut x = z.cross(&Vector3::z());

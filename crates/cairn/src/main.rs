@@ -65,7 +65,7 @@ fn main() {
     let result: Result<()> = match cli.command {
         Command::Ba(args) => ba::run(args, quiet),
         Command::Model { command } => model::run(command),
-        Command::Demo(args) => demo::run(args),
+        Command::Demo(args) => demo::run(args, quiet),
         Command::Sfm(args) => sfm::run(args, quiet),
         Command::Features(args) => features::run_features(args, quiet),
         Command::Match(args) => features::run_match(args, quiet),
@@ -90,7 +90,7 @@ fn init_logging(verbose: u8, quiet: bool) {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(|| progress::LogWriter)
         // Colour codes only where a person reads them, not in logs captured to files.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)

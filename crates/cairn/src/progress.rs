@@ -1,32 +1,54 @@
 //! Progress drawing: the library reports through `cairn_core::Progress`; this draws a bar per stage with
 //! its rate and ETA on a terminal (indicatif draws nothing when stderr is not one), and nothing with `-q`.
 
-use std::sync::Mutex;
+use std::io::Write;
+use std::sync::{Mutex, OnceLock};
 use std::time::Duration;
 
 use cairn_core::{Progress, Stage};
 use indicatif::{ProgressBar, ProgressStyle};
 
-/// Draws one bar per stage on stderr; `quiet` draws nothing.
+/// The bar on screen, if any: log lines are printed above it instead of through it.
+fn current() -> &'static Mutex<Option<ProgressBar>> {
+    static CURRENT: OnceLock<Mutex<Option<ProgressBar>>> = OnceLock::new();
+    CURRENT.get_or_init(|| Mutex::new(None))
+}
+
+/// Draws one bar per stage on stderr; `quiet` draws nothing. One at a time: a new stage replaces the
+/// last one's bar.
 pub struct Bars {
     quiet: bool,
-    bar: Mutex<Option<ProgressBar>>,
 }
 
 impl Bars {
     pub fn new(quiet: bool) -> Self {
-        Self {
-            quiet,
-            bar: Mutex::new(None),
-        }
+        Self { quiet }
     }
 
     fn with_bar(&self, f: impl FnOnce(&ProgressBar)) {
-        if let Ok(guard) = self.bar.lock()
+        if let Ok(guard) = current().lock()
             && let Some(bar) = guard.as_ref()
         {
             f(bar);
         }
+    }
+}
+
+/// The log's writer: stderr, with the bar on screen lifted out of the way for each line.
+pub struct LogWriter;
+
+impl Write for LogWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let bar = current().lock().ok().and_then(|g| g.clone());
+        match bar {
+            Some(bar) => bar.suspend(|| std::io::stderr().write_all(buf))?,
+            None => std::io::stderr().write_all(buf)?,
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        std::io::stderr().flush()
     }
 }
 
@@ -54,7 +76,7 @@ impl Progress for Bars {
         };
         bar.set_prefix(stage.name());
         bar.enable_steady_tick(Duration::from_millis(200));
-        if let Ok(mut guard) = self.bar.lock()
+        if let Ok(mut guard) = current().lock()
             && let Some(old) = guard.replace(bar)
         {
             old.finish_and_clear();
@@ -79,7 +101,7 @@ impl Progress for Bars {
     }
 
     fn end(&self) {
-        if let Ok(mut guard) = self.bar.lock()
+        if let Ok(mut guard) = current().lock()
             && let Some(bar) = guard.take()
         {
             bar.finish_and_clear();

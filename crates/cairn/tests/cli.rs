@@ -31,12 +31,42 @@ fn same_files(a: &Path, b: &Path, names: &[&str]) {
     }
 }
 
+/// `cairn demo` as a new user runs it: photos rendered, reconstructed by the real pipeline, every one
+/// registered within 0.1° of its true rotation.
+#[test]
+fn demo_reconstructs_its_rendered_photos() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = cairn(&[&"demo", &"-q", &"--out", &out]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/demo.json")).unwrap())
+            .unwrap();
+    let c = &report["comparison"];
+    assert_eq!(
+        (c["num_common"].as_u64(), c["num_missing"].as_u64()),
+        (Some(12), Some(0)),
+        "{c}"
+    );
+    assert!(c["max_rotation_error_deg"].as_f64().unwrap() < 0.1, "{c}");
+    assert_eq!(report["reconstruct"]["models"][0]["registered_images"], 12);
+    assert!(out.join("images/image0001.png").is_file());
+    assert!(out.join("truth/cameras.bin").is_file());
+    assert!(out.join("sparse/0/points.ply").is_file());
+    assert!(
+        stdout(&o).contains("12/12 photos registered"),
+        "{}",
+        stdout(&o)
+    );
+}
+
 #[test]
 fn demo_writes_a_model_that_reads_back() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
     let o = cairn(&[
         &"demo",
+        &"--keypoints",
         &"--out",
         &out,
         &"--seed",
@@ -45,7 +75,6 @@ fn demo_writes_a_model_that_reads_back() {
         &"8",
         &"--points",
         &"300",
-        &"--text",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
@@ -76,10 +105,10 @@ fn demo_writes_a_model_that_reads_back() {
     );
     assert!(out.join("truth/images.bin").is_file());
     // The true model's error against keypoints with 0.5 px Gaussian noise is about 0.5·√(π/2) ≈ 0.63 px.
-    let err = summary["mean_reprojection_error_px"].as_f64().unwrap();
+    let err = summary["truth_reprojection_error_px"].as_f64().unwrap();
     assert!((0.5..0.75).contains(&err), "{err}");
     assert!(
-        summary["read_back_max_rotation_error_deg"]
+        summary["read_back"]["max_rotation_error_deg"]
             .as_f64()
             .unwrap()
             < 1e-9
@@ -90,6 +119,7 @@ fn demo_writes_a_model_that_reads_back() {
     assert!(
         cairn(&[
             &"demo",
+            &"--keypoints",
             &"--out",
             &again,
             &"--seed",
@@ -199,6 +229,7 @@ fn bad_input_fails_with_a_message_and_writes_nothing() {
     assert!(
         cairn(&[
             &"demo",
+            &"--keypoints",
             &"--out",
             &tmp.path().join("d"),
             &"--cameras",
