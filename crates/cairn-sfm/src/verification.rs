@@ -73,9 +73,12 @@ pub struct PairKeypoints<'a> {
     pub matches: &'a [(u32, u32)],
 }
 
+/// The positions of the matches in image a and in image b.
+type MatchedPositions = (Vec<Vector2<f64>>, Vec<Vector2<f64>>);
+
 impl PairKeypoints<'_> {
     /// The matched positions, or the first match whose keypoint index is out of range.
-    fn positions(&self) -> Result<(Vec<Vector2<f64>>, Vec<Vector2<f64>>), SfmError> {
+    fn positions(&self) -> Result<MatchedPositions, SfmError> {
         let mut x1 = Vec::with_capacity(self.matches.len());
         let mut x2 = Vec::with_capacity(self.matches.len());
         for &(ia, ib) in self.matches {
