@@ -195,7 +195,13 @@ pub fn keypoint_demo(
         seed: config.seed,
         ..MapperOptions::default()
     })?;
-    let out = mapper.run(&keypoint_graph(&scene, overlap.max(1), ring))?;
+    let n = scene.images.len();
+    let overlap = overlap.max(1);
+    let near = |i: usize, j: usize| {
+        let d = i.abs_diff(j);
+        (if ring { d.min(n - d) } else { d }) <= overlap
+    };
+    let out = mapper.run(&keypoint_graph(&scene, near))?;
     let reconstruction_seconds = t.elapsed().as_secs_f64();
     let sparse = workspace.sparse(0);
     write_sparse_model(&out.reconstruction, &sparse)?;
@@ -212,18 +218,16 @@ pub fn keypoint_demo(
     Ok(report)
 }
 
-fn keypoint_graph(scene: &SyntheticScene, overlap: usize, ring: bool) -> MatchGraph {
-    let n = scene.images.len();
+/// The mapper's input from a synthetic scene: its cameras, noisy keypoints and the correspondences of the
+/// pairs of images that `near(i, j)` keeps (`i`, `j`: positions in the scene's camera order), as a matcher
+/// that found every true match would give them.
+pub fn keypoint_graph(scene: &SyntheticScene, near: impl Fn(usize, usize) -> bool) -> MatchGraph {
     let order: HashMap<ImageId, usize> = scene
         .images
         .iter()
         .enumerate()
         .map(|(k, i)| (i.id, k))
         .collect();
-    let near = |a: &ImageId, b: &ImageId| {
-        let d = order[a].abs_diff(order[b]);
-        (if ring { d.min(n - d) } else { d }) <= overlap
-    };
     MatchGraph {
         cameras: scene.cameras.clone(),
         images: scene
@@ -240,7 +244,7 @@ fn keypoint_graph(scene: &SyntheticScene, overlap: usize, ring: bool) -> MatchGr
         pairs: scene
             .correspondences_by_pair()
             .into_iter()
-            .filter(|((a, b), _)| near(a, b))
+            .filter(|((a, b), _)| near(order[a], order[b]))
             .map(|((a, b), cs)| PairInput {
                 image_a: a,
                 image_b: b,

@@ -205,3 +205,135 @@ pub fn pair_pose(
     let angle = median_triangulation_angle_deg(&pose, &in1, &in2)?;
     Some((pose, angle))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cairn_testkit::{CameraLayout, SceneConfig, SyntheticScene};
+
+    /// Two views of a synthetic scene (0.5 px noise, 20 % outliers) and their putative matches.
+    fn two_views() -> (SyntheticScene, Vec<(u32, u32)>) {
+        let scene = SyntheticScene::generate(&SceneConfig {
+            num_cameras: 2,
+            num_points: 400,
+            layout: CameraLayout::Random,
+            noise_px: 0.5,
+            outlier_fraction: 0.2,
+            seed: 11,
+            ..SceneConfig::default()
+        })
+        .unwrap();
+        let matches = scene
+            .correspondences()
+            .iter()
+            .map(|c| (c.point2d_idx_a, c.point2d_idx_b))
+            .collect();
+        (scene, matches)
+    }
+
+    fn xy(scene: &SyntheticScene, k: usize) -> Vec<Vector2<f64>> {
+        scene.images[k].keypoints.iter().map(|p| p.xy).collect()
+    }
+
+    fn true_relative(scene: &SyntheticScene) -> Rigid3 {
+        let (a, b) = (
+            &scene.images[0].cam_from_world,
+            &scene.images[1].cam_from_world,
+        );
+        let rotation = b.rotation * a.rotation.inverse();
+        Rigid3::new(rotation, b.translation - rotation * a.translation)
+    }
+
+    #[test]
+    fn pair_seed_is_symmetric_and_spreads() {
+        let (a, b) = (ImageId(3), ImageId(9));
+        assert_eq!(pair_seed(5, a, b), pair_seed(5, b, a));
+        assert_ne!(pair_seed(5, a, b), pair_seed(6, a, b));
+        assert_ne!(pair_seed(5, a, b), pair_seed(5, a, ImageId(10)));
+    }
+
+    #[test]
+    fn verified_and_derived_poses_match_the_truth() {
+        let (scene, matches) = two_views();
+        let (ka, kb) = (xy(&scene, 0), xy(&scene, 1));
+        let pair = PairKeypoints {
+            image_a: scene.images[0].id,
+            image_b: scene.images[1].id,
+            keypoints_a: &ka,
+            keypoints_b: &kb,
+            matches: &matches,
+        };
+        let camera = &scene.cameras[0];
+        let truth = true_relative(&scene);
+        let angle = |p: &Rigid3| (p.rotation * truth.rotation.inverse()).angle().to_degrees();
+        let direction = |p: &Rigid3| {
+            p.translation
+                .normalize()
+                .dot(&truth.translation.normalize())
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        };
+
+        // With the intrinsics: E, calibrated, the pose.
+        let options = TwoViewOptions::default();
+        let (g, mask) = verify_pair(&pair, Some((camera, camera)), &options, 0).unwrap();
+        assert_eq!(g.configuration, TwoViewConfiguration::Calibrated);
+        assert_eq!(mask.iter().filter(|m| **m).count(), g.num_inliers());
+        let pose = g.cam2_from_cam1.unwrap();
+        assert!(
+            angle(&pose) < 1.0 && direction(&pose) < 2.0,
+            "{} {}",
+            angle(&pose),
+            direction(&pose)
+        );
+        assert!(g.inlier_counts.is_some() && g.median_tri_angle_deg.is_some());
+        // The same seed gives the same result.
+        assert_eq!(
+            verify_pair(&pair, Some((camera, camera)), &options, 0)
+                .unwrap()
+                .0,
+            g
+        );
+
+        // Without them: F only, no pose; the pose then comes from F and the cameras, without RANSAC.
+        let (f_only, _) = verify_pair(&pair, None, &options, 0).unwrap();
+        assert_eq!(f_only.configuration, TwoViewConfiguration::Uncalibrated);
+        assert!(f_only.cam2_from_cam1.is_none() && f_only.e.is_none());
+        let (pose, tri_angle_deg) = pair_pose(&f_only, &ka, &kb, camera, camera).unwrap();
+        assert!(
+            angle(&pose) < 1.5 && direction(&pose) < 3.0,
+            "{} {}",
+            angle(&pose),
+            direction(&pose)
+        );
+        assert!(tri_angle_deg > 1.0, "{tri_angle_deg}");
+
+        // Too few matches: degenerate, without trying.
+        let few = PairKeypoints {
+            matches: &matches[..7],
+            ..pair
+        };
+        assert!(
+            verify_pair(&few, None, &options, 0)
+                .unwrap()
+                .0
+                .is_degenerate()
+        );
+        // An index beyond the keypoints is named.
+        let bad = [(0u32, kb.len() as u32)];
+        let e = verify_pair(
+            &PairKeypoints {
+                matches: &bad,
+                ..pair
+            },
+            None,
+            &options,
+            0,
+        );
+        assert!(
+            matches!(e, Err(SfmError::KeypointOutOfRange { .. })),
+            "{e:?}"
+        );
+    }
+}

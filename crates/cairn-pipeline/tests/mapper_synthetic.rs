@@ -3,7 +3,8 @@
 //! after Sim(3) alignment.
 
 use cairn_geometry::{RansacOptions, TwoViewOptions};
-use cairn_sfm::{InputImage, Mapper, MapperOptions, MatchGraph, PairInput};
+use cairn_pipeline::demo::keypoint_graph;
+use cairn_sfm::{Mapper, MapperOptions, MatchGraph};
 
 /// The default options with at most 2000 RANSAC trials per model: the homography of a non-planar pair
 /// never reaches the adaptive bound and would run all 10 000 trials; E and F need a few hundred at the
@@ -24,49 +25,17 @@ use cairn_testkit::{CameraLayout, SceneConfig, SyntheticScene, compare};
 
 /// The mapper's input from a scene; with `ring_neighbours`, only pairs at most that many positions apart
 /// on the ring (what a sequential matcher would give, and far fewer pairs to verify).
-fn graph(scene: &SyntheticScene, ring_neighbours: Option<u32>) -> MatchGraph {
-    let n = scene.images.len() as u32;
-    let near = |a: u32, b: u32| {
+fn graph(scene: &SyntheticScene, ring_neighbours: Option<usize>) -> MatchGraph {
+    let n = scene.images.len();
+    keypoint_graph(scene, |a, b| {
         ring_neighbours.is_none_or(|k| {
             let d = a.abs_diff(b);
             d.min(n - d) <= k
         })
-    };
-    MatchGraph {
-        cameras: scene.cameras.clone(),
-        images: scene
-            .images
-            .iter()
-            .map(|i| InputImage {
-                id: i.id,
-                name: i.name.clone(),
-                camera_id: i.camera_id,
-                keypoints: i.keypoints.iter().map(|k| k.xy).collect(),
-                colors: Vec::new(),
-            })
-            .collect(),
-        pairs: scene
-            .correspondences_by_pair()
-            .into_iter()
-            .filter(|((a, b), _)| near(a.0, b.0))
-            .map(|((a, b), cs)| PairInput {
-                image_a: a,
-                image_b: b,
-                matches: cs
-                    .iter()
-                    .map(|c| (c.point2d_idx_a, c.point2d_idx_b))
-                    .collect(),
-                geometry: None,
-            })
-            .collect(),
-    }
+    })
 }
 
-fn check(config: SceneConfig, ring_neighbours: Option<u32>) {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_test_writer()
-        .try_init();
+fn check(config: SceneConfig, ring_neighbours: Option<usize>) {
     let t0 = std::time::Instant::now();
     let scene = SyntheticScene::generate(&config).unwrap();
     let out = Mapper::new(options())
