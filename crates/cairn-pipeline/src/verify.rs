@@ -60,6 +60,7 @@ pub fn verify_database(
     let done = AtomicUsize::new(0);
     let mut report = VerifyReport::default();
     let no_keypoints = Vec::new();
+    let db_path = db.path().to_path_buf();
     for batch in pairs.chunks(64) {
         let matches: Vec<Vec<(u32, u32)>> = batch
             .iter()
@@ -80,7 +81,18 @@ pub fn verify_database(
                 let cameras = trusted_camera(p.image_a).zip(trusted_camera(p.image_b));
                 let r = verify_pair(&pair, cameras, options, seed);
                 progress.advance_to(done.fetch_add(1, Ordering::Relaxed) as u64 + 1);
-                Ok(r?.0)
+                match r {
+                    Ok((g, _)) => Ok(g),
+                    // Only a corrupt database has matches beyond the keypoints: say which file.
+                    Err(e @ cairn_sfm::SfmError::KeypointOutOfRange { .. }) => {
+                        Err(PipelineError::BadRecord {
+                            path: db_path.clone(),
+                            what: format!("matches of pair ({}, {})", p.image_a, p.image_b),
+                            reason: e.to_string(),
+                        })
+                    }
+                    Err(e) => Err(e.into()),
+                }
             })
             .collect();
         db.transaction(|db| {

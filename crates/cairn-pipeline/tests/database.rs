@@ -191,3 +191,42 @@ fn other_files_are_refused_and_left_untouched() {
     );
     assert_eq!(std::fs::read(&other).unwrap(), before);
 }
+
+#[test]
+fn verification_names_the_database_of_matches_beyond_the_keypoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("corrupt.db");
+    let mut db = Database::open(&path).unwrap();
+    let camera = Camera::new(
+        CameraId(1),
+        CameraModel::Pinhole,
+        64,
+        48,
+        vec![50.0, 50.0, 32.0, 24.0],
+    )
+    .unwrap();
+    let kp: Vec<FeatureKeypoint> = (0..20)
+        .map(|i| FeatureKeypoint::at(i as f32, 2.0 * i as f32))
+        .collect();
+    let (a, b) = db
+        .transaction(|db| {
+            let cam = db.add_camera(&camera, true)?;
+            let (a, b) = (db.add_image("a.png", cam)?, db.add_image("b.png", cam)?);
+            db.write_keypoints(a, &kp)?;
+            db.write_keypoints(b, &kp)?;
+            let mut m: Vec<(u32, u32)> = (0..20).map(|i| (i, i)).collect();
+            m.push((3, 99));
+            db.write_matches(a, b, &m)?;
+            Ok((a, b))
+        })
+        .unwrap();
+    let e =
+        cairn_pipeline::verify_database(&mut db, &Default::default(), 0, &cairn_core::NoProgress)
+            .unwrap_err()
+            .to_string();
+    assert!(e.contains("corrupt.db") && e.contains("99"), "{e}");
+    assert!(
+        db.read_two_view_geometry(a, b).unwrap().is_none(),
+        "nothing written"
+    );
+}
