@@ -14,8 +14,13 @@
 //! - **COLMAP** models are already in Cairn's conventions. The scene is recentred on the mean camera centre and
 //!   scaled so that the farthest camera is at distance 4 (the Blender scenes' radius); near/far come from the
 //!   depths of the model's 3-D points.
+//!
+//! [`Format::detect`] tells the layouts apart by their files, and [`read_split`] reads a dataset as a
+//! radiance field trains on it: the training images and the held-out ones.
 
+use std::fmt;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
@@ -137,6 +142,141 @@ fn kind(v: &Value) -> &'static str {
         Value::String(_) => "a string",
         Value::Array(_) => "an array",
         Value::Object(_) => "an object",
+    }
+}
+
+/// The dataset layouts the readers know.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Format {
+    /// `transforms_{train,val,test}.json` ([`read_blender`]).
+    Blender,
+    /// `poses_bounds.npy` and `images_N/` ([`read_llff`]).
+    Llff,
+    /// A COLMAP model and `images/` ([`read_colmap`]).
+    Colmap,
+}
+
+impl Format {
+    pub const ALL: [Format; 3] = [Format::Blender, Format::Llff, Format::Colmap];
+
+    /// The name on the command line (`blender`, `llff`, `colmap`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Blender => "blender",
+            Format::Llff => "llff",
+            Format::Colmap => "colmap",
+        }
+    }
+
+    /// The format of the dataset in `dir`, from the file each layout is known by.
+    pub fn detect(dir: &Path) -> Result<Format, IoError> {
+        if dir.join("transforms_train.json").is_file() {
+            Ok(Format::Blender)
+        } else if dir.join("poses_bounds.npy").is_file() {
+            Ok(Format::Llff)
+        } else if dir.join("sparse").is_dir()
+            || dir.join("cameras.bin").is_file()
+            || dir.join("cameras.txt").is_file()
+        {
+            Ok(Format::Colmap)
+        } else if !dir.is_dir() {
+            Err(IoError::io(
+                dir,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such dataset folder"),
+            ))
+        } else {
+            Err(invalid(
+                dir,
+                "cannot tell the dataset format (no transforms_train.json, poses_bounds.npy or sparse/)",
+            ))
+        }
+    }
+}
+
+impl fmt::Display for Format {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Format {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<_> = Self::ALL.iter().map(|f| f.name()).collect();
+                format!("unknown dataset format `{s}` (known: {})", known.join(", "))
+            })
+    }
+}
+
+/// A dataset as a radiance field trains on it.
+#[derive(Clone, Debug)]
+pub struct TrainSplit {
+    /// The images to train on, with the scene's bounds.
+    pub train: PosedImages,
+    /// The images held out for validation.
+    pub held_out: Vec<PosedImage>,
+}
+
+/// Reads the dataset in `dir` (of `format`, or the detected one) and splits it: Blender scenes keep their
+/// own split (the training images are `transforms_train.json`'s; the held-out one is the first image of
+/// the val split that has pixels, else the test split's, since the shared lego keeps no val images);
+/// LLFF and COLMAP datasets hold out every `holdout_every`-th image, from the first (LLFF's convention;
+/// 0 or 1: none).
+pub fn read_split(
+    dir: &Path,
+    format: Option<Format>,
+    opts: &LoadOptions,
+    holdout_every: usize,
+) -> Result<TrainSplit, IoError> {
+    let format = match format {
+        Some(f) => f,
+        None => Format::detect(dir)?,
+    };
+    match format {
+        Format::Blender => {
+            let train = read_blender(dir, "train", opts)?;
+            let held_out_opts = LoadOptions {
+                images: match opts.images {
+                    ImagePolicy::Skip => ImagePolicy::Skip,
+                    _ => ImagePolicy::IfPresent,
+                },
+                default_size: None,
+                ..opts.clone()
+            };
+            // One view is what validation renders; more would only cost memory (a full-size lego image
+            // is 7.7 MB of f32).
+            let held_out = ["val", "test"]
+                .iter()
+                .filter_map(|s| read_blender(dir, s, &held_out_opts).ok())
+                .flat_map(|d| d.images)
+                .find(|im| im.rgb.is_some());
+            Ok(TrainSplit {
+                train,
+                held_out: held_out.into_iter().collect(),
+            })
+        }
+        Format::Llff | Format::Colmap => {
+            let mut train = if format == Format::Llff {
+                read_llff(dir, opts)?
+            } else {
+                read_colmap(dir, opts)?
+            };
+            let (held_out, kept): (Vec<_>, Vec<_>) = train
+                .images
+                .drain(..)
+                .enumerate()
+                .partition(|(i, _)| holdout_every > 1 && i % holdout_every == 0);
+            train.images = kept.into_iter().map(|(_, im)| im).collect();
+            Ok(TrainSplit {
+                train,
+                held_out: held_out.into_iter().map(|(_, im)| im).collect(),
+            })
+        }
     }
 }
 

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use cairn_core::Vector3;
-use cairn_io::nerf_data::{self, ImagePolicy, LoadOptions};
+use cairn_io::nerf_data::{self, Format, ImagePolicy, LoadOptions};
 
 fn write_png(path: &Path, w: u32, h: u32, rgba: [u8; 4]) {
     let img = image::RgbaImage::from_pixel(w, h, image::Rgba(rgba));
@@ -311,4 +311,57 @@ fn colmap_model_projects_the_same_both_ways() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("im1.png") && e.contains("missing"), "{e}");
+}
+
+#[test]
+fn format_is_detected_from_the_folder_and_missing_data_is_named() {
+    let frame = format!(
+        r#"{{"camera_angle_x": 0.69, "frames": [{{"file_path": "./train/r_0", "transform_matrix": {IDENTITY}}}]}}"#
+    );
+    let dir = scene(&frame, &[("r_0", 4, 4)]);
+    assert_eq!(Format::detect(dir.path()).unwrap(), Format::Blender);
+    // The val split names the training image: it has pixels, so it is the held-out view.
+    std::fs::write(dir.path().join("transforms_val.json"), &frame).unwrap();
+    let split = nerf_data::read_split(dir.path(), None, &LoadOptions::default(), 8).unwrap();
+    assert_eq!(split.train.images.len(), 1);
+    assert_eq!(split.held_out.len(), 1);
+    assert!(split.held_out[0].rgb.is_some());
+
+    let empty = tempfile::tempdir().unwrap();
+    let e = Format::detect(empty.path()).unwrap_err().to_string();
+    assert!(
+        e.contains(&empty.path().display().to_string()) && e.contains("transforms_train.json"),
+        "{e}"
+    );
+    let missing = empty.path().join("no-such-dataset");
+    let e = nerf_data::read_split(&missing, None, &LoadOptions::default(), 8)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no-such-dataset"), "{e}");
+    assert_eq!("llff".parse::<Format>().unwrap(), Format::Llff);
+    assert!("ply".parse::<Format>().unwrap_err().contains("blender"));
+}
+
+#[test]
+fn llff_holds_out_every_nth_image_from_the_first() {
+    let Some(dir) = cairn_testkit::data::dataset("llff-fern") else {
+        return;
+    };
+    let opts = LoadOptions {
+        downscale: 8,
+        ..LoadOptions::default()
+    };
+    assert_eq!(Format::detect(&dir).unwrap(), Format::Llff);
+    let split = nerf_data::read_split(&dir, None, &opts, 8).unwrap();
+    // 20 images: 0, 8 and 16 held out.
+    assert_eq!(split.train.images.len(), 17);
+    let all = nerf_data::read_llff(&dir, &opts).unwrap();
+    let names: Vec<_> = split.held_out.iter().map(|im| im.name.as_str()).collect();
+    let want: Vec<_> = [0, 8, 16]
+        .iter()
+        .map(|&i| all.images[i].name.as_str())
+        .collect();
+    assert_eq!(names, want);
+    let none = nerf_data::read_split(&dir, Some(Format::Llff), &opts, 1).unwrap();
+    assert!(none.held_out.is_empty() && none.train.images.len() == 20);
 }
