@@ -4,10 +4,11 @@
 //! parameter count `u64`, then `params`, `m`, `v` as `f32`, Adam's step `u64`, the training seconds `f64`,
 //! the occupancy grid's cell count `u64` and values `f32` (version 2; 0 cells without a grid), and an
 //! FNV-1a 64 checksum of every byte before it. Version 1 files (no grid) still read. A truncated or altered file fails the checksum or a length check; a file for a
-//! different model fails the config comparison. Writing goes through a caller-provided writer so the
-//! binary can make it atomic (temporary file, then rename).
+//! different model fails the config comparison. [`Checkpoint::write_file`] writes a temporary file and
+//! renames it into place, so that a crash during a write leaves the previous checkpoint whole.
 
 use std::io::Write;
+use std::path::Path;
 
 use crate::NerfError;
 use crate::adam::AdamState;
@@ -119,6 +120,17 @@ impl Checkpoint {
     pub fn write_to(&self, w: &mut impl Write) -> Result<(), NerfError> {
         w.write_all(&self.to_bytes()?)?;
         Ok(())
+    }
+
+    /// Writes the checkpoint to `path` atomically (a temporary file beside it, then a rename).
+    pub fn write_file(&self, path: &Path) -> Result<(), NerfError> {
+        crate::files::write_atomic(path, &self.to_bytes()?)
+    }
+
+    /// Reads and checks the checkpoint at `path`; errors name the file.
+    pub fn read_file(path: &Path) -> Result<Self, NerfError> {
+        let bytes = std::fs::read(path).map_err(|e| NerfError::file(path, e))?;
+        Self::from_bytes(&bytes).map_err(|e| e.in_file(path))
     }
 
     /// Parses and checks a checkpoint.

@@ -10,8 +10,16 @@
 //! engine's marching trainer and renderer, with early ray termination and a fixed sample budget per step,
 //! are in the private `march` module),
 //! [`render`] (volume rendering and its gradient), [`fastmath`] (vectorisable `exp`, `sigmoid`, `softplus`), [`adam`] (the optimiser, its state apart from the
-//! parameters), [`model`] (coarse + fine model and the [`Engine`]: one worker per core, one batch share
-//! each), [`checkpoint`] and [`metrics`].
+//! parameters), [`model`] (coarse + fine model and the [`Engine`]: logical workers, each with its own
+//! batch share, generator and gradient, so that results depend on the worker count, not on the threads), [`engine`] ([`AnyEngine`]: an engine of whichever field a config or checkpoint names),
+//! [`checkpoint`] and [`metrics`].
+//!
+//! Runs, as the command line makes them: [`train`] (a [`Trainer`] from [`TrainOptions`] and a
+//! [`TrainingSet`]: resume, checkpoints, validation renders, `progress.csv`, `config.json`, progress
+//! through `cairn_core::Progress`, a [`TrainReport`]) and [`views`] ([`render_views`]: render and score
+//! held-out [`View`]s into `metrics.json`; [`Circle`] and [`render_orbit`]: novel views around the scene).
+//! Image files are encoded by the caller through an [`ImageWriter`]; everything else a run writes goes to
+//! a temporary file renamed into place.
 //!
 //! Conventions are Cairn's (`cairn-core`): poses `cam_from_world`, camera x right / y down / z forward,
 //! pixel centres at `i + 0.5`. Images are row-major RGB `f32` in `[0, 1]`. Every random choice is seeded.
@@ -19,9 +27,11 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod encoding;
+pub mod engine;
 mod error;
 pub mod fastmath;
 pub mod field;
+mod files;
 pub mod gemm;
 pub mod hash_field;
 pub mod hash_grid;
@@ -34,14 +44,22 @@ pub mod rays;
 pub mod render;
 pub mod sampler;
 pub mod sh;
+pub mod train;
+pub mod views;
 
 pub use adam::{AdamConfig, AdamState};
 pub use checkpoint::Checkpoint;
+pub use engine::{AnyEngine, Sampling};
 pub use error::NerfError;
 pub use field::{Field, MlpPreset, VanillaConfig, VanillaField};
 pub use hash_field::{HashField, HashFieldConfig};
 pub use hash_grid::{HashGrid, HashGridConfig};
-pub use model::{Engine, MarchConfig, NerfConfig, NerfModel, SamplerKind, StepStats};
+pub use model::{Engine, MarchConfig, ModelKind, NerfConfig, NerfModel, SamplerKind, StepStats};
 pub use occupancy::{OccupancyConfig, OccupancyGrid};
 pub use rays::{PixelRays, RaySource, Rays, StoredRays, TrainRay, camera_rays, look_at};
 pub use render::RayOutput;
+pub use train::{TrainOptions, TrainReport, Trainer, TrainingSet};
+pub use views::{
+    Circle, ImageWriter, NoImages, OrbitOptions, RenderReport, View, ViewScore, orbit_cameras,
+    render_orbit, render_views,
+};

@@ -4,7 +4,7 @@
 //! inputs or earlier layers' outputs), so skip connections and late inputs (the viewing direction) are a
 //! sum of products `Y = Σ_s X_s W_s + b` with no concatenation copies. Every buffer is column-major
 //! `n × width` with leading dimension `n`: matrix products go to faer's GEMM (`Par::Seq`: parallelism is
-//! one batch per core, above this level), bias, activations and column sums are contiguous loops.
+//! one batch share per logical worker, above this level), bias, activations and column sums are contiguous loops.
 //!
 //! Parameters are one flat `&[f32]` (per layer: each source's `in_s × out` column-major weight block, then
 //! the bias) and gradients another of the same layout; the workspace holds activations only. Nothing here

@@ -1,5 +1,15 @@
-//! The coarse-and-fine model and the engine that runs it: one worker per core, each with its own
-//! preallocated buffers and gradient vector, processing its share of a batch in chunks of rays.
+//! The coarse-and-fine model and the engine that runs it: [`NerfConfig::workers`] logical workers, each
+//! with its own preallocated buffers, gradient vector, random generator and share of a batch, processing
+//! it in chunks of rays. Rayon's threads run the workers and the gradients are summed in worker order, so
+//! a step's result depends on the seed and the worker count, never on which thread ran which worker.
+//!
+//! The worker count defaults to the thread count: each worker's gradient is as large as the parameters
+//! (49 MB for the default hash grid), and Adam sums them all every step, so workers beyond the threads
+//! cost memory bandwidth (15 % slower with 8 workers on 2 threads). A fixed count makes runs on different
+//! thread counts give the same bits.
+
+use std::fmt;
+use std::str::FromStr;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,8 +26,51 @@ use crate::rays::{RaySource, Rays, StoredRays};
 use crate::render::{RayOutput, render_ray, render_ray_backward};
 use crate::sampler::{importance, merge_sorted, stratified};
 
-/// The fields [`NerfConfig::model`] names.
-pub const MODELS: &[&str] = &["vanilla", "hash"];
+/// The field a model is made of.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// Instant-NGP's multiresolution hash grid and tiny MLPs (the default: far faster to train).
+    #[default]
+    Hash,
+    /// NeRF's positional encoding and MLP.
+    Vanilla,
+}
+
+impl ModelKind {
+    pub const ALL: [ModelKind; 2] = [ModelKind::Hash, ModelKind::Vanilla];
+
+    /// The name in configs and on the command line (`hash`, `vanilla`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Hash => "hash",
+            ModelKind::Vanilla => "vanilla",
+        }
+    }
+}
+
+impl fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for ModelKind {
+    type Err = NerfError;
+
+    fn from_str(s: &str) -> Result<Self, NerfError> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<_> = Self::ALL.iter().map(|k| k.name()).collect();
+                NerfError::config(
+                    "model",
+                    format!("unknown model `{s}` (known: {})", known.join(", ")),
+                )
+            })
+    }
+}
 
 /// Where along a ray the field is evaluated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -62,8 +115,8 @@ impl Default for MarchConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct NerfConfig {
-    /// The field's kind: `vanilla` (positional encoding and a big MLP) or `hash` (hash grid and tiny MLPs).
-    pub model: String,
+    /// The field's kind.
+    pub model: ModelKind,
     /// The vanilla field's settings.
     pub field: VanillaConfig,
     /// The hash-grid field's settings (its `bound` is replaced by `scene_bound` when the data give one).
@@ -96,12 +149,18 @@ pub struct NerfConfig {
     /// Train on a random background colour per ray (composited through the pixels' opacity), so that
     /// the field cannot paint the data's background into empty space (Instant-NGP's choice for RGBA).
     pub random_background: bool,
+    /// Logical workers a batch is split among (see the module's documentation): the results depend on
+    /// it, the thread count only sets how many run at once. 0: one per thread of the rayon pool the
+    /// [`Engine`] is made in (what checkpoints written before this field existed did).
+    pub workers: usize,
 }
 
 impl Default for NerfConfig {
     fn default() -> Self {
         Self {
-            model: "vanilla".into(),
+            // NerfConfig's defaults are the NeRF paper's model, and a checkpoint written before the hash
+            // field existed has no `model`: it is vanilla. Training's default is `ModelKind::default()`.
+            model: ModelKind::Vanilla,
             field: VanillaConfig::default(),
             hash: HashFieldConfig::default(),
             n_coarse: 64,
@@ -120,22 +179,13 @@ impl Default for NerfConfig {
             march: MarchConfig::default(),
             occupancy: OccupancyConfig::default(),
             random_background: false,
+            workers: 0,
         }
     }
 }
 
 impl NerfConfig {
     pub fn validate(&self) -> Result<(), NerfError> {
-        if !MODELS.contains(&self.model.as_str()) {
-            return Err(NerfError::config(
-                "model",
-                format!(
-                    "unknown model `{}` (known: {})",
-                    self.model,
-                    MODELS.join(", ")
-                ),
-            ));
-        }
         if self.n_coarse < 3 {
             return Err(NerfError::config(
                 "n_coarse",
@@ -281,7 +331,7 @@ impl<F: Field> NerfModel<F> {
     }
 }
 
-/// The buffers of one worker (one core).
+/// The buffers of one logical worker.
 pub struct Worker<F: Field> {
     pub(crate) cws: F::Workspace,
     fws: F::Workspace,
@@ -727,7 +777,7 @@ pub struct StepStats {
     pub marched: u64,
 }
 
-/// A model with its optimiser and one worker per core.
+/// A model with its optimiser and its [`NerfConfig::workers`] logical workers.
 pub struct Engine<F: Field> {
     pub model: NerfModel<F>,
     pub adam: AdamState,
@@ -741,8 +791,12 @@ pub struct Engine<F: Field> {
 impl<F: Field> Engine<F> {
     /// # Panics
     /// When the occupancy grid's settings are invalid (checked by [`NerfConfig::validate`] first).
-    pub fn new(model: NerfModel<F>, threads: usize) -> Self {
-        let workers = (0..threads.max(1)).map(|_| Worker::new(&model)).collect();
+    pub fn new(model: NerfModel<F>) -> Self {
+        let n = match model.config.workers {
+            0 => rayon::current_num_threads(),
+            n => n,
+        };
+        let workers = (0..n).map(|_| Worker::new(&model)).collect();
         let adam = AdamState::new(model.num_params());
         let c = &model.config;
         let b = c.batch_rays;

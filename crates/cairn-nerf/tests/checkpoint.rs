@@ -69,3 +69,37 @@ fn another_model_is_refused() {
     let m = small();
     ck.check_compatible(&m.config, m.num_params()).unwrap();
 }
+
+/// Configs as checkpoints before the model kind was an enum and the worker count a field stored them:
+/// the kind by name, no `workers` (0: one per thread, as those runs had).
+#[test]
+fn configs_of_older_checkpoints_still_read() {
+    let hash: NerfConfig = serde_json::from_str(r#"{"model": "hash", "n_coarse": 32}"#).unwrap();
+    assert_eq!(hash.model, cairn_nerf::ModelKind::Hash);
+    assert_eq!((hash.n_coarse, hash.workers), (32, 0));
+    // The oldest have no model: they are vanilla.
+    let oldest: NerfConfig = serde_json::from_str("{}").unwrap();
+    assert_eq!(oldest.model, cairn_nerf::ModelKind::Vanilla);
+    let bad = serde_json::from_str::<NerfConfig>(r#"{"model": "nosuch"}"#);
+    assert!(bad.is_err());
+    let err = "nosuch"
+        .parse::<cairn_nerf::ModelKind>()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("unknown model `nosuch`") && err.contains("hash"),
+        "{err}"
+    );
+}
+
+/// A file that is not a checkpoint is refused with its name.
+#[test]
+fn read_file_names_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("bad.bin");
+    std::fs::write(&path, b"not a checkpoint").unwrap();
+    let err = Checkpoint::read_file(&path).unwrap_err().to_string();
+    assert!(err.contains("bad.bin") && err.contains("CAIRNNRF"), "{err}");
+    checkpoint().write_file(&path).unwrap();
+    assert_eq!(Checkpoint::read_file(&path).unwrap(), checkpoint());
+}

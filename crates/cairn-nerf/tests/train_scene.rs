@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
 use cairn_nerf::{
-    Engine, Field, HashFieldConfig, HashGridConfig, MarchConfig, NerfConfig, NerfModel,
+    Engine, Field, HashFieldConfig, HashGridConfig, MarchConfig, ModelKind, NerfConfig, NerfModel,
     OccupancyConfig, Rays, SamplerKind, VanillaConfig, camera_rays, look_at, metrics,
 };
 
@@ -145,7 +145,7 @@ fn procedural_sphere_trains_to_psnr_threshold() {
     let floor = metrics::psnr(&constant, truth);
 
     let model = NerfModel::vanilla(cfg).unwrap();
-    let mut engine = Engine::new(model, 2);
+    let mut engine = Engine::new(model);
     let (psnr, seconds) = scene.train_and_score(&mut engine, 300);
     eprintln!("constant image {floor:.2} dB, trained {psnr:.2} dB after {seconds:.1} s");
     assert!(
@@ -154,9 +154,9 @@ fn procedural_sphere_trains_to_psnr_threshold() {
     );
 
     // Same seed, same thread count: the same parameters.
-    let mut again = Engine::new(NerfModel::vanilla(config()).unwrap(), 2);
+    let mut again = Engine::new(NerfModel::vanilla(config()).unwrap());
     scene.train_and_score(&mut again, 3);
-    let mut third = Engine::new(NerfModel::vanilla(config()).unwrap(), 2);
+    let mut third = Engine::new(NerfModel::vanilla(config()).unwrap());
     scene.train_and_score(&mut third, 3);
     assert_eq!(again.model.params, third.model.params);
 }
@@ -164,7 +164,7 @@ fn procedural_sphere_trains_to_psnr_threshold() {
 /// The hash-grid field of the sphere test, small enough for a unit test.
 fn hash_config() -> NerfConfig {
     let mut cfg = config();
-    cfg.model = "hash".into();
+    cfg.model = ModelKind::Hash;
     cfg.hash = HashFieldConfig {
         grid: HashGridConfig {
             levels: 8,
@@ -187,7 +187,7 @@ fn hash_config() -> NerfConfig {
 fn procedural_sphere_trains_with_the_hash_grid_field() {
     let cfg = hash_config();
     let scene = Scene::new(&cfg);
-    let mut engine = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
+    let mut engine = Engine::new(NerfModel::hash(cfg).unwrap());
     let (psnr, seconds) = scene.train_and_score(&mut engine, 300);
     eprintln!("hash grid: {psnr:.2} dB after {seconds:.1} s");
     // The vanilla field reaches about 27 dB in these 300 steps.
@@ -204,7 +204,7 @@ fn procedural_sphere_trains_with_one_field_for_both_passes() {
     let model = NerfModel::vanilla(cfg).unwrap();
     // 16 + 16 evaluations per ray instead of 16 + 32.
     assert_eq!(model.samples_per_ray(), 32);
-    let mut engine = Engine::new(model, 2);
+    let mut engine = Engine::new(model);
     let (psnr, _) = scene.train_and_score(&mut engine, 300);
     eprintln!("shared field: {psnr:.2} dB");
     // Same threshold as the two-field model in the same 300 steps.
@@ -230,7 +230,7 @@ fn procedural_sphere_trains_with_occupancy_marching() {
         ..hash_config()
     };
     let scene = Scene::new(&cfg);
-    let mut engine = Engine::new(NerfModel::hash(cfg.clone()).unwrap(), 2);
+    let mut engine = Engine::new(NerfModel::hash(cfg.clone()).unwrap());
     let first = engine.train_step(&scene.rays, &scene.colors, Some(&scene.keep));
     let (psnr, seconds) = scene.train_and_score(&mut engine, 299);
     let last = engine.train_step(&scene.rays, &scene.colors, Some(&scene.keep));
@@ -272,7 +272,7 @@ fn procedural_sphere_trains_with_occupancy_marching() {
     }
 
     // A checkpoint's grid restores the same renders.
-    let mut again = Engine::new(NerfModel::hash(cfg).unwrap(), 2);
+    let mut again = Engine::new(NerfModel::hash(cfg).unwrap());
     again.model.params = engine.model.params.clone();
     again
         .occupancy

@@ -1,30 +1,26 @@
-//! `cairn nerf train|render|orbit`: radiance fields from posed images.
-//!
-//! `train` writes into `OUT`: `config.json`, `checkpoint.bin` (atomically, every `--ckpt-every` steps and at
-//! the end), `val/step_N.png` (one held-out view every `--val-every` steps), `progress.csv` (step, seconds,
-//! loss, batch PSNR, validation PSNR) and `snapshots/` (a copy of the checkpoint every `--snapshot-every-min`
-//! minutes, for PSNR-versus-time curves).
+//! `cairn nerf train|render|orbit|curve`: the arguments of `cairn-nerf`'s runs ([`cairn_nerf::train`],
+//! [`cairn_nerf::views`]), the datasets they read (`cairn_io::nerf_data`), PNG and GIF encoding, and what
+//! is printed.
 
-use std::fs::File;
-use std::io::Write;
+use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use cairn_core::{Camera, CameraId, CameraModel, Rigid3, Vector3};
-use cairn_io::nerf_data::{self, ImagePolicy, LoadOptions, PosedImage, PosedImages};
-use cairn_io::write_atomic;
+use cairn_io::nerf_data::{self, Format, ImagePolicy, LoadOptions, PosedImage};
 use cairn_nerf::{
-    Checkpoint, Engine, Field, MlpPreset, NerfConfig, NerfError, NerfModel, PixelRays, RaySource,
-    Rays, SamplerKind, camera_rays, look_at, metrics,
+    AnyEngine, Checkpoint, Circle, ImageWriter, MlpPreset, ModelKind, OrbitOptions, SamplerKind,
+    TrainOptions, Trainer, TrainingSet, View, render_orbit, render_views,
 };
 use clap::{Args, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
+
+use crate::progress::Bars;
 
 #[derive(Subcommand)]
 pub enum NerfCommand {
-    /// Train a radiance field on posed images.
+    /// Train a radiance field on posed images into OUT/config.json, OUT/checkpoint.bin,
+    /// OUT/val/step_N.png, OUT/progress.csv and OUT/snapshots/. The result depends on the seed and the
+    /// worker count, which is the thread count unless `--workers` fixes it.
     Train(TrainArgs),
     /// Render the cameras of a transforms file; with their images, also PSNR/SSIM in metrics.json.
     Render(RenderArgs),
@@ -47,20 +43,13 @@ pub struct CurveArgs {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Format {
-    Blender,
-    Colmap,
-    Llff,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum SamplerArg {
+enum SamplerArg {
     Occupancy,
     Hierarchical,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Preset {
+enum PresetArg {
     Course,
     Paper,
 }
@@ -70,20 +59,20 @@ pub struct TrainArgs {
     /// Dataset folder.
     #[arg(long)]
     data: PathBuf,
-    /// Dataset format; found from the folder's files when omitted.
-    #[arg(long, value_enum)]
+    /// Dataset format (blender, llff, colmap); found from the folder's files when omitted.
+    #[arg(long)]
     format: Option<Format>,
     /// The field: `hash` (Instant-NGP's hash grid and tiny MLPs) or `vanilla` (NeRF's positional
     /// encoding and MLP).
-    #[arg(long, default_value = "hash")]
-    model: String,
+    #[arg(long, default_value_t = ModelKind::default())]
+    model: ModelKind,
     /// Where rays are sampled: `occupancy` (marching through an occupancy grid, early termination, a
     /// fixed number of samples per step; the default for `hash`) or `hierarchical` (NeRF's coarse and
     /// fine passes; the default for `vanilla`).
     #[arg(long, value_enum)]
     sampler: Option<SamplerArg>,
     /// Occupancy sampler: samples per training step (the rays per step adapt to reach it).
-    #[arg(long, default_value_t = 1 << 16)]
+    #[arg(long, default_value_t = TrainOptions::default().samples_per_step)]
     samples_per_step: usize,
     /// Occupancy sampler: the step grows as distance × this (default: 0 for scenes with a known box,
     /// 1/256 for others).
@@ -96,13 +85,13 @@ pub struct TrainArgs {
     /// default for images with an alpha channel).
     #[arg(long)]
     fixed_background: bool,
-    #[arg(long, value_enum, default_value_t = Preset::Course)]
-    preset: Preset,
+    #[arg(long, value_enum, default_value_t = PresetArg::Course)]
+    preset: PresetArg,
     /// Integer downscale of the images.
     #[arg(long, default_value_t = 1)]
     downscale: u32,
     /// Steps to train (the last step count, when resuming).
-    #[arg(long, default_value_t = 200_000)]
+    #[arg(long, default_value_t = TrainOptions::default().steps)]
     steps: u64,
     /// Stop cleanly after this many minutes of training (the final checkpoint is written).
     #[arg(long)]
@@ -112,11 +101,11 @@ pub struct TrainArgs {
     /// Continue from OUT/checkpoint.bin.
     #[arg(long)]
     resume: bool,
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = TrainOptions::default().batch_rays)]
     batch_rays: usize,
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = TrainOptions::default().n_coarse)]
     n_coarse: usize,
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = TrainOptions::default().n_fine)]
     n_fine: usize,
     /// One field for the coarse and the fine pass (mip-NeRF's choice) instead of two: the fine pass
     /// evaluates only the N_FINE importance samples and reuses the coarse ones.
@@ -126,7 +115,7 @@ pub struct TrainArgs {
     #[arg(long)]
     lr: Option<f32>,
     /// Steps over which the learning rate falls tenfold.
-    #[arg(long, default_value_t = 250_000)]
+    #[arg(long, default_value_t = TrainOptions::default().lr_decay_steps)]
     lr_decay_steps: u64,
     /// Near and far distances (default: from the data).
     #[arg(long)]
@@ -134,10 +123,10 @@ pub struct TrainArgs {
     #[arg(long)]
     far: Option<f64>,
     /// Render a validation view every N steps (0: never).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = TrainOptions::default().val_every)]
     val_every: u64,
     /// Write the checkpoint every N steps.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = TrainOptions::default().ckpt_every)]
     ckpt_every: u64,
     /// For the first N steps draw rays only from the central half of each image (the NeRF code's
     /// `precrop` for Blender scenes: it keeps the early steps on the object, not on the white border).
@@ -151,7 +140,13 @@ pub struct TrainArgs {
     holdout_every: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Worker threads (default: all cores).
+    /// Logical workers a batch is split among, each with its own random generator: with the seed they
+    /// fix the result. By default one per thread, so runs on different `--threads` differ; a fixed count
+    /// gives the same checkpoint on any thread count, slower where it exceeds the threads (Adam sums one
+    /// gradient per worker: 8 workers on 2 threads train about 15 % slower).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Threads that run the workers (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -167,7 +162,7 @@ pub struct RenderArgs {
     /// `--holdout-every`-th as `nerf train` holds them out (a Blender scene's are in its transforms files).
     #[arg(long)]
     data: Option<PathBuf>,
-    #[arg(long, value_enum)]
+    #[arg(long)]
     format: Option<Format>,
     #[arg(long, default_value_t = 8)]
     holdout_every: usize,
@@ -196,10 +191,10 @@ pub struct OrbitArgs {
     /// The GIF to write.
     #[arg(long)]
     out: PathBuf,
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = OrbitOptions::default().frames)]
     frames: usize,
     /// Image width and height in pixels.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = OrbitOptions::default().size_px)]
     size: u32,
     /// Horizontal field of view (default: the data's first camera's with `--data`, else 39.6°).
     #[arg(long)]
@@ -216,488 +211,246 @@ pub struct OrbitArgs {
     /// their mean up direction, from the first camera's side (without it: around the origin, +z up).
     #[arg(long)]
     data: Option<PathBuf>,
-    #[arg(long, value_enum)]
+    #[arg(long)]
     format: Option<Format>,
     #[arg(long)]
     threads: Option<usize>,
 }
 
-/// Where an orbit circles: its centre, up axis, the direction of its first view (horizontal, from the
-/// centre), and the data's radius, elevation and horizontal field of view when known.
-struct Circle {
-    center: Vector3<f64>,
-    up: Vector3<f64>,
-    start: Vector3<f64>,
-    radius: f64,
-    elevation_deg: f64,
-    fov_deg: f64,
-}
-
-impl Circle {
-    /// Lego's defaults: around the origin, +z up.
-    fn default_circle() -> Self {
-        Self {
-            center: Vector3::zeros(),
-            up: Vector3::z(),
-            start: Vector3::x(),
-            radius: 4.0,
-            elevation_deg: 30.0,
-            fov_deg: 39.6,
-        }
-    }
-
-    /// The circle of a dataset's cameras.
-    fn of_cameras(images: &[PosedImage]) -> Result<Self> {
-        let first = images.first().context("the dataset has no cameras")?;
-        let world_from_cam: Vec<_> = images
-            .iter()
-            .map(|im| im.cam_from_world.rotation.inverse())
-            .collect();
-        let centers: Vec<Vector3<f64>> =
-            images.iter().map(|im| im.cam_from_world.center()).collect();
-        // Camera y points down.
-        let up = world_from_cam
-            .iter()
-            .map(|r| -(r * Vector3::y()))
-            .sum::<Vector3<f64>>()
-            .try_normalize(1e-9)
-            .context("the cameras' up directions cancel out")?;
-        // The point nearest every optical axis (least squares); the cameras' mean for parallel axes.
-        let mut a = cairn_core::Matrix3::zeros();
-        let mut b = Vector3::zeros();
-        for (r, c) in world_from_cam.iter().zip(&centers) {
-            let d = r * Vector3::z();
-            let p = cairn_core::Matrix3::identity() - d * d.transpose();
-            a += p;
-            b += p * c;
-        }
-        let mean = centers.iter().sum::<Vector3<f64>>() / centers.len() as f64;
-        let center = match a.try_inverse() {
-            Some(inv) if a.determinant() > 1e-3 * centers.len().pow(3) as f64 => inv * b,
-            _ => mean,
-        };
-        let n = centers.len() as f64;
-        let radius = centers.iter().map(|c| (c - center).norm()).sum::<f64>() / n;
-        let elevation_deg = centers
-            .iter()
-            .map(|c| {
-                let v = (c - center).normalize();
-                v.dot(&up).clamp(-1.0, 1.0).asin().to_degrees()
-            })
-            .sum::<f64>()
-            / n;
-        let first_dir = centers[0] - center;
-        let start = (first_dir - up * up.dot(&first_dir))
-            .try_normalize(1e-9)
-            .unwrap_or_else(|| up.cross(&Vector3::x()).normalize());
-        let fx = first.camera.params.first().copied().unwrap_or(1.0);
-        let fov_deg = 2.0 * (0.5 * first.camera.width as f64 / fx).atan().to_degrees();
-        Ok(Self {
-            center,
-            up,
-            start,
-            radius,
-            elevation_deg,
-            fov_deg,
-        })
-    }
-}
-
+/// Runs `cmd` with progress bars (`run_with(cmd, false)`).
 pub fn run(cmd: NerfCommand) -> Result<()> {
-    match cmd {
-        NerfCommand::Train(a) => train(a),
-        NerfCommand::Render(a) => render(a),
-        NerfCommand::Orbit(a) => orbit(a),
+    run_with(cmd, false)
+}
+
+/// Runs `cmd` on `--threads` threads (default: all cores); `quiet` draws no progress.
+pub fn run_with(cmd: NerfCommand, quiet: bool) -> Result<()> {
+    let threads = match &cmd {
+        NerfCommand::Train(a) => a.threads,
+        NerfCommand::Render(a) => a.threads,
+        NerfCommand::Orbit(a) => a.threads,
+        NerfCommand::Curve(_) => None,
+    };
+    let bars = Bars::new(quiet);
+    let go = move || match cmd {
+        NerfCommand::Train(a) => train(a, &bars),
+        NerfCommand::Render(a) => render(a, &bars),
+        NerfCommand::Orbit(a) => orbit(a, &bars),
         NerfCommand::Curve(a) => curve(a),
+    };
+    match threads {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build()
+            .context("starting the worker threads")?
+            .install(go),
+        None => go(),
     }
 }
 
-fn threads(t: Option<usize>) -> usize {
-    t.unwrap_or_else(rayon::current_num_threads).max(1)
-}
-
-fn detect_format(dir: &Path) -> Result<Format> {
-    if dir.join("transforms_train.json").is_file() {
-        Ok(Format::Blender)
-    } else if dir.join("poses_bounds.npy").is_file() {
-        Ok(Format::Llff)
-    } else if dir.join("sparse").is_dir()
-        || dir.join("cameras.bin").is_file()
-        || dir.join("cameras.txt").is_file()
-    {
-        Ok(Format::Colmap)
-    } else {
-        bail!(
-            "{}: cannot tell the dataset format (no transforms_train.json, poses_bounds.npy or sparse/); pass --format",
-            dir.display()
-        )
+fn view(im: PosedImage) -> View {
+    View {
+        name: im.name,
+        camera: im.camera,
+        cam_from_world: im.cam_from_world,
+        rgb: im.rgb,
+        alpha: im.alpha,
     }
 }
 
-/// Train and validation images.
-fn load(args: &TrainArgs) -> Result<(PosedImages, Vec<PosedImage>)> {
+fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
+    let t_load = Instant::now();
     let opts = LoadOptions {
-        downscale: args.downscale,
-        near: args.near,
-        far: args.far,
+        downscale: a.downscale,
+        near: a.near,
+        far: a.far,
         ..LoadOptions::default()
     };
-    load_split(&args.data, args.format, opts, args.holdout_every)
-}
-
-/// The training images of a dataset and its held-out ones: Blender's val split (its first image with
-/// pixels, else test's), every `holdout_every`-th image of LLFF and COLMAP data.
-fn load_split(
-    data: &Path,
-    format: Option<Format>,
-    opts: LoadOptions,
-    holdout_every: usize,
-) -> Result<(PosedImages, Vec<PosedImage>)> {
-    let format = match format {
-        Some(f) => f,
-        None => detect_format(data)?,
+    let split = nerf_data::read_split(&a.data, a.format, &opts, a.holdout_every)?;
+    let d = split.train;
+    let data = TrainingSet {
+        views: d.images.into_iter().map(view).collect(),
+        near: d.near as f32,
+        far: d.far as f32,
+        scene_bound: d.scene_bound.map(|b| b as f32),
+        background: d.background,
     };
-    Ok(match format {
-        Format::Blender => {
-            let train = nerf_data::read_blender(data, "train", &opts)?;
-            let val_opts = LoadOptions {
-                images: ImagePolicy::IfPresent,
-                default_size: None,
-                ..opts.clone()
-            };
-            // The val split's images may be absent (the shared lego keeps none): fall back to test.
-            let mut val: Vec<PosedImage> = ["val", "test"]
-                .iter()
-                .filter_map(|s| nerf_data::read_blender(data, s, &val_opts).ok())
-                .flat_map(|d| d.images)
-                .filter(|im| im.rgb.is_some())
-                .collect();
-            val.truncate(1);
-            (train, val)
-        }
-        Format::Llff | Format::Colmap => {
-            let mut all = if format == Format::Llff {
-                nerf_data::read_llff(data, &opts)?
-            } else {
-                nerf_data::read_colmap(data, &opts)?
-            };
-            let every = holdout_every.max(1);
-            let mut val = Vec::new();
-            let mut train = Vec::new();
-            for (i, im) in all.images.drain(..).enumerate() {
-                if every > 1 && i % every == 0 {
-                    val.push(im);
-                } else {
-                    train.push(im);
-                }
-            }
-            all.images = train;
-            (all, val)
-        }
-    })
-}
-
-fn config_from(args: &TrainArgs, data: &PosedImages) -> NerfConfig {
-    let mut c = NerfConfig {
-        model: args.model.clone(),
-        n_coarse: args.n_coarse,
-        n_fine: args.n_fine,
-        shared_field: args.shared_field,
-        near: data.near as f32,
-        far: data.far as f32,
-        scene_bound: data.scene_bound.map(|b| b as f32),
-        background: data.background,
-        batch_rays: args.batch_rays,
-        seed: args.seed,
-        downscale: args.downscale,
-        ..NerfConfig::default()
+    let options = TrainOptions {
+        model: a.model,
+        sampler: a.sampler.map(|s| match s {
+            SamplerArg::Occupancy => SamplerKind::Occupancy,
+            SamplerArg::Hierarchical => SamplerKind::Hierarchical,
+        }),
+        samples_per_step: a.samples_per_step,
+        cone_angle: a.cone_angle,
+        cascades: a.cascades,
+        fixed_background: a.fixed_background,
+        preset: match a.preset {
+            PresetArg::Course => MlpPreset::Course,
+            PresetArg::Paper => MlpPreset::Paper,
+        },
+        steps: a.steps,
+        time_budget_s: a.time_budget_min.map(|m| m * 60.0),
+        resume: a.resume,
+        batch_rays: a.batch_rays,
+        n_coarse: a.n_coarse,
+        n_fine: a.n_fine,
+        shared_field: a.shared_field,
+        lr: a.lr,
+        lr_decay_steps: a.lr_decay_steps,
+        val_every: a.val_every,
+        ckpt_every: a.ckpt_every,
+        precrop_steps: a.precrop_steps,
+        snapshot_every_min: a.snapshot_every_min,
+        seed: a.seed,
+        workers: a.workers,
+        downscale: a.downscale,
     };
-    c.field.preset = match args.preset {
-        Preset::Course => MlpPreset::Course,
-        Preset::Paper => MlpPreset::Paper,
-    };
-    let occupancy = match args.sampler {
-        Some(s) => s == SamplerArg::Occupancy,
-        None => c.model == "hash",
-    };
-    if occupancy {
-        let bounded = data.scene_bound.is_some();
-        c.sampler = SamplerKind::Occupancy;
-        c.shared_field = true;
-        c.march.samples_per_step = args.samples_per_step;
-        c.march.cone_angle = args
-            .cone_angle
-            .unwrap_or(if bounded { 0.0 } else { 1.0 / 256.0 });
-        c.occupancy.cascades = args.cascades.unwrap_or(if bounded { 1 } else { 4 });
-        c.random_background =
-            !args.fixed_background && data.images.iter().any(|im| im.alpha.is_some());
-    }
-    if c.model == "hash" {
-        // Instant-NGP's Adam: a large step for the table, β2 = 0.99 and a tiny ε so that rarely touched
-        // entries still move.
-        c.adam.lr = 1e-2;
-        c.adam.beta2 = 0.99;
-        c.adam.eps = 1e-15;
-    }
-    if let Some(lr) = args.lr {
-        c.adam.lr = lr;
-    }
-    c.adam.decay_steps = args.lr_decay_steps;
-    c
-}
-
-/// Builds a freshly initialised model of the kind `cfg.model` names.
-type Build<F> = fn(NerfConfig) -> Result<NerfModel<F>, NerfError>;
-
-fn read_checkpoint(path: &Path) -> Result<Checkpoint> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    Checkpoint::from_bytes(&bytes).with_context(|| format!("{}", path.display()))
-}
-
-fn write_checkpoint<F: Field>(path: &Path, engine: &Engine<F>, elapsed_s: f64) -> Result<()> {
-    let ck = Checkpoint {
-        config: engine.model.config.clone(),
-        params: engine.model.params.clone(),
-        adam: engine.adam.clone(),
-        elapsed_s,
-        occupancy: engine.occupancy.as_ref().map(|g| g.values().to_vec()),
-    };
-    write_bytes(path, &ck.to_bytes()?)
-}
-
-/// Writes `bytes` to a temporary file beside `path` and renames it into place (never half a file).
-fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, |w| {
-        w.write_all(bytes).map_err(|source| cairn_io::IoError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
-    })
-    .with_context(|| format!("writing {}", path.display()))
-}
-
-fn to_png(path: &Path, rgb: &[f32], w: u32, h: u32) -> Result<()> {
-    let bytes: Vec<u8> = rgb
-        .iter()
-        .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
-        .collect();
-    let img = image::RgbImage::from_raw(w, h, bytes).context("image buffer size")?;
-    img.save(path)
-        .with_context(|| format!("writing {}", path.display()))
-}
-
-fn render_camera<F: Field>(engine: &mut Engine<F>, camera: &Camera, pose: &Rigid3) -> Vec<f32> {
-    let cfg = engine.model.config.clone();
-    let mut rays = Rays::default();
-    camera_rays(camera, pose, cfg.near, cfg.far, cfg.scene_bound, &mut rays);
-    engine.render(&rays).iter().flat_map(|o| o.rgb).collect()
-}
-
-fn train(args: TrainArgs) -> Result<()> {
-    let t_load = Instant::now();
-    let (data, val) = load(&args)?;
-    let cfg = config_from(&args, &data);
-    match cfg.model.as_str() {
-        "hash" => train_model(args, data, val, cfg, t_load, NerfModel::hash),
-        _ => train_model(args, data, val, cfg, t_load, NerfModel::vanilla),
-    }
-}
-
-fn train_model<F: Field>(
-    args: TrainArgs,
-    data: PosedImages,
-    val: Vec<PosedImage>,
-    mut cfg: NerfConfig,
-    t_load: Instant,
-    build: Build<F>,
-) -> Result<()> {
-    std::fs::create_dir_all(args.out.join("val"))
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let ckpt_path = args.out.join("checkpoint.bin");
-    let mut elapsed0 = 0.0;
-    let mut resumed: Option<Checkpoint> = None;
-    if args.resume && ckpt_path.is_file() {
-        let ck = read_checkpoint(&ckpt_path)?;
-        let probe = build(cfg.clone())?;
-        ck.check_compatible(&cfg, probe.num_params())
-            .with_context(|| format!("{}", ckpt_path.display()))?;
-        // The stored settings (seed, near/far, learning rate) win, so the run continues as it started.
-        cfg = ck.config.clone();
-        elapsed0 = ck.elapsed_s;
-        resumed = Some(ck);
-    }
-    let model = build(cfg.clone())?;
-    let mut engine = Engine::new(model, threads(args.threads));
-    if let Some(ck) = resumed {
-        restore(&mut engine, ck, &ckpt_path)?;
+    let held_out = split.held_out.into_iter().next().map(view);
+    let trainer = Trainer::new(data, held_out, options, &a.out)?;
+    if let Some((step, seconds)) = trainer.resumed_from() {
+        let ckpt = a.out.join("checkpoint.bin");
         eprintln!(
-            "resumed from {} at step {} ({:.0} s trained)",
-            ckpt_path.display(),
-            engine.step(),
-            elapsed0
+            "resumed from {} at step {step} ({seconds:.0} s trained)",
+            ckpt.display()
         );
     }
-    let cfg_json = serde_json::to_string_pretty(&cfg)?;
-    write_bytes(&args.out.join("config.json"), cfg_json.as_bytes())?;
-    // The training pixels whose rays cross the scene; each ray is made when a batch draws it.
-    let n_images = data.images.len();
-    let mut views = Vec::with_capacity(n_images);
-    let mut alpha = Vec::with_capacity(n_images);
-    for im in data.images {
-        let rgb = im.rgb.context("training image without pixels")?;
-        views.push((im.camera, im.cam_from_world, rgb));
-        alpha.push(im.alpha);
-    }
-    let rays = PixelRays::new(views, cfg.near, cfg.far, cfg.scene_bound).with_alpha(alpha);
-    let central = rays.central();
-    if rays.is_empty() {
-        bail!("no training ray crosses the scene");
-    }
-    let sampling = match &engine.occupancy {
-        Some(g) => format!(
-            "{} samples per step marched through a {}³ × {} occupancy grid",
-            cfg.march.samples_per_step, g.config.resolution, g.config.cascades
-        ),
-        None => format!("{} samples per ray", engine.model.samples_per_ray()),
-    };
+    let engine = trainer.engine();
     eprintln!(
-        "{} training images, {} rays, {} parameters, {sampling}, {} threads; loaded in {:.1} s",
-        n_images,
-        rays.len(),
-        engine.model.num_params(),
-        threads(args.threads),
+        "{} training images, {} rays, {} parameters, {}, {} workers on {} threads; loaded in {:.1} s",
+        trainer.views(),
+        trainer.rays(),
+        engine.num_params(),
+        engine.sampling(),
+        engine.config().workers,
+        rayon::current_num_threads(),
         t_load.elapsed().as_secs_f64()
     );
-    let progress_path = args.out.join("progress.csv");
-    let new_file = !progress_path.is_file() || !args.resume;
-    let mut progress = std::fs::OpenOptions::new()
-        .create(true)
-        .append(!new_file)
-        .write(true)
-        .truncate(new_file)
-        .open(&progress_path)?;
-    if new_file {
-        writeln!(progress, "step,seconds,loss,batch_psnr,val_psnr")?;
+    let report = trainer.run(&Png, bars)?;
+    if report.budget_reached {
+        eprintln!(
+            "time budget reached after {:.1} min",
+            report.trained_s / 60.0
+        );
     }
-    if args.snapshot_every_min > 0.0 {
-        std::fs::create_dir_all(args.out.join("snapshots"))?;
-    }
-    let bar = ProgressBar::new(args.steps);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed_precise} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_position(engine.step());
-    let start = Instant::now();
-    let budget_s = args.time_budget_min.map(|m| m * 60.0);
-    let mut next_snapshot = if args.snapshot_every_min > 0.0 {
-        ((elapsed0 / (args.snapshot_every_min * 60.0)).floor() + 1.0)
-            * args.snapshot_every_min
-            * 60.0
-    } else {
-        f64::INFINITY
-    };
-    let (mut ema_loss, mut ema_psnr) = (f64::NAN, f64::NAN);
-    let mut window_samples = 0u64;
-    let mut window_start = Instant::now();
-    let mut samples_per_s = 0.0;
-    let mut occupancy_msg = String::new();
-    while engine.step() < args.steps {
-        let elapsed = elapsed0 + start.elapsed().as_secs_f64();
-        if budget_s.is_some_and(|b| elapsed >= b) {
-            bar.println(format!(
-                "time budget reached after {:.1} min",
-                elapsed / 60.0
-            ));
-            break;
-        }
-        let pool =
-            (engine.step() < args.precrop_steps && !central.is_empty()).then_some(&central[..]);
-        let st = engine.train_step_from(&rays, pool);
-        let step = engine.step();
-        ema_loss = if ema_loss.is_nan() {
-            st.loss
-        } else {
-            0.95 * ema_loss + 0.05 * st.loss
-        };
-        ema_psnr = if ema_psnr.is_nan() {
-            st.psnr
-        } else {
-            0.95 * ema_psnr + 0.05 * st.psnr
-        };
-        window_samples += st.samples;
-        let ws = window_start.elapsed().as_secs_f64();
-        if ws > 2.0 {
-            samples_per_s = window_samples as f64 / ws;
-            window_samples = 0;
-            window_start = Instant::now();
-        }
-        bar.set_position(step);
-        let occupied = engine
-            .occupancy
-            .as_ref()
-            .filter(|_| step.is_multiple_of(16))
-            .map(|g| {
-                format!(
-                    " {} rays, occupied {:.1} %",
-                    st.rays,
-                    100.0 * g.occupied_fraction()
-                )
-            });
-        if let Some(o) = occupied {
-            occupancy_msg = o;
-        }
-        bar.set_message(format!(
-            "loss {ema_loss:.5} psnr {ema_psnr:.2} dB {:.0} samples/s{occupancy_msg}",
-            samples_per_s
-        ));
-        let mut val_psnr = String::new();
-        if args.val_every > 0
-            && step % args.val_every == 0
-            && let Some(v) = val.first()
-        {
-            let img = render_camera(&mut engine, &v.camera, &v.cam_from_world);
-            if let Some(gt) = &v.rgb {
-                let p = metrics::psnr(&img, gt);
-                val_psnr = format!("{p:.3}");
-                bar.println(format!("step {step}: validation {} PSNR {p:.2} dB", v.name));
-            }
-            to_png(
-                &args.out.join("val").join(format!("step_{step:06}.png")),
-                &img,
-                v.camera.width as u32,
-                v.camera.height as u32,
-            )?;
-        }
-        let elapsed = elapsed0 + start.elapsed().as_secs_f64();
-        if step % 50 == 0 || !val_psnr.is_empty() {
-            writeln!(
-                progress,
-                "{step},{elapsed:.2},{:.6},{:.3},{val_psnr}",
-                st.loss, st.psnr
-            )?;
-        }
-        if step % args.ckpt_every.max(1) == 0 {
-            write_checkpoint(&ckpt_path, &engine, elapsed)?;
-        }
-        if elapsed >= next_snapshot {
-            let snap = args
-                .out
-                .join("snapshots")
-                .join(format!("step_{step:06}_{:04.0}s.bin", elapsed));
-            write_checkpoint(&snap, &engine, elapsed)?;
-            next_snapshot += args.snapshot_every_min * 60.0;
-        }
-    }
-    let elapsed = elapsed0 + start.elapsed().as_secs_f64();
-    write_checkpoint(&ckpt_path, &engine, elapsed)?;
-    bar.finish();
+    let validation = report
+        .validation_psnr
+        .map(|p| format!(", validation PSNR {p:.2} dB"))
+        .unwrap_or_default();
     eprintln!(
-        "step {}, {:.1} min trained; checkpoint {}",
-        engine.step(),
-        elapsed / 60.0,
-        ckpt_path.display()
+        "step {}, {:.1} min trained, batch PSNR {:.2} dB{validation}; checkpoint {}",
+        report.step,
+        report.trained_s / 60.0,
+        report.psnr,
+        report.checkpoint.display()
     );
+    Ok(())
+}
+
+/// The checkpoint at `path` as an engine, with its training seconds; `configure` may change the
+/// settings that leave the parameters as they are (samples per ray).
+fn load_engine(path: &Path, configure: impl FnOnce(&mut Checkpoint)) -> Result<(AnyEngine, f64)> {
+    let mut ck = Checkpoint::read_file(path)?;
+    configure(&mut ck);
+    let trained_s = ck.elapsed_s;
+    let engine = AnyEngine::from_checkpoint(ck).with_context(|| path.display().to_string())?;
+    Ok((engine, trained_s))
+}
+
+fn render(a: RenderArgs, bars: &Bars) -> Result<()> {
+    let (mut engine, trained_s) = load_engine(&a.checkpoint, |ck| {
+        // Renders do not depend on the worker count: one per thread, as many as run at once.
+        ck.config.workers = 0;
+        ck.config.n_coarse = a.n_coarse.unwrap_or(ck.config.n_coarse);
+        ck.config.n_fine = a.n_fine.unwrap_or(ck.config.n_fine);
+    })?;
+    let cfg = engine.config();
+    let opts = LoadOptions {
+        downscale: a.downscale.unwrap_or(cfg.downscale),
+        images: ImagePolicy::IfPresent,
+        background: cfg.background,
+        ..LoadOptions::default()
+    };
+    let images = match (&a.cameras, &a.data) {
+        (Some(file), _) => nerf_data::read_blender_transforms(file, &opts)?.images,
+        (None, Some(dir)) => {
+            let format = a.format.map_or_else(|| Format::detect(dir), Ok)?;
+            if format == Format::Blender {
+                bail!(
+                    "{}: a Blender scene's held-out views are its transforms_test.json; pass --cameras",
+                    dir.display()
+                );
+            }
+            let held_out =
+                nerf_data::read_split(dir, Some(format), &opts, a.holdout_every)?.held_out;
+            if held_out.is_empty() {
+                bail!(
+                    "{}: --holdout-every {} holds out no image",
+                    dir.display(),
+                    a.holdout_every
+                );
+            }
+            held_out
+        }
+        (None, None) => bail!("pass --cameras FILE or --data DIR"),
+    };
+    let views: Vec<View> = images
+        .into_iter()
+        .filter(|im| !a.with_images_only || im.rgb.is_some())
+        .map(view)
+        .collect();
+    let m = render_views(&mut engine, trained_s, &views, &a.out, &Png, bars)?;
+    if m.frames.is_empty() {
+        let s = m.render_seconds;
+        println!(
+            "{} frames rendered in {s:.1} s (no images to compare)",
+            m.rendered
+        );
+    } else {
+        println!(
+            "{} frames: mean PSNR {:.2} dB, mean SSIM {:.4} ({:.1} s)",
+            m.frames.len(),
+            m.mean_psnr,
+            m.mean_ssim,
+            m.render_seconds
+        );
+    }
+    Ok(())
+}
+
+fn orbit(a: OrbitArgs, bars: &Bars) -> Result<()> {
+    let (mut engine, _) = load_engine(&a.checkpoint, |ck| ck.config.workers = 0)?;
+    let circle = match &a.data {
+        Some(dir) => {
+            let opts = LoadOptions {
+                images: ImagePolicy::Skip,
+                default_size: Some((800, 800)),
+                ..LoadOptions::default()
+            };
+            let cameras = nerf_data::read_split(dir, a.format, &opts, 1)?.train.images;
+            Circle::of_cameras(&cameras.into_iter().map(view).collect::<Vec<_>>())?
+        }
+        None => Circle::default(),
+    };
+    let options = OrbitOptions {
+        frames: a.frames,
+        size_px: a.size.max(1),
+        fov_deg: a.fov_deg,
+        radius: a.radius,
+        elevation_deg: a.elevation_deg,
+    };
+    let s = options.size_px as u16;
+    let mut gif = Vec::new();
+    {
+        let mut enc = gif::Encoder::new(&mut gif, s, s, &[]).context("GIF encoder")?;
+        enc.set_repeat(gif::Repeat::Infinite)?;
+        render_orbit(&mut engine, &circle, &options, bars, |rgb| -> Result<()> {
+            let mut frame = gif::Frame::from_rgb_speed(s, s, &to_bytes(rgb), 10);
+            frame.delay = 8;
+            Ok(enc.write_frame(&frame)?)
+        })?;
+    }
+    write_file(&a.out, &gif)?;
+    println!("wrote {} ({} frames)", a.out.display(), a.frames);
     Ok(())
 }
 
@@ -729,216 +482,32 @@ fn curve(args: CurveArgs) -> Result<()> {
     Ok(())
 }
 
-#[derive(Serialize)]
-struct FrameMetrics {
-    name: String,
-    psnr: f64,
-    ssim: f64,
-}
+/// Writes PNG files, each to a temporary file renamed into place.
+struct Png;
 
-#[derive(Serialize)]
-struct Metrics {
-    frames: Vec<FrameMetrics>,
-    mean_psnr: f64,
-    mean_ssim: f64,
-    checkpoint_step: u64,
-    checkpoint_seconds: f64,
-    render_seconds: f64,
-}
-
-fn engine_from<F: Field>(
-    ck: Checkpoint,
-    path: &Path,
-    threads_opt: Option<usize>,
-    build: Build<F>,
-) -> Result<(Engine<F>, f64)> {
-    let model = build(ck.config.clone()).with_context(|| format!("{}", path.display()))?;
-    ck.check_compatible(&model.config, model.num_params())
-        .with_context(|| format!("{}", path.display()))?;
-    let mut engine = Engine::new(model, threads(threads_opt));
-    let elapsed_s = ck.elapsed_s;
-    restore(&mut engine, ck, path)?;
-    Ok((engine, elapsed_s))
-}
-
-/// Puts a checkpoint's parameters, optimiser state and occupancy grid into `engine`.
-fn restore<F: Field>(engine: &mut Engine<F>, ck: Checkpoint, path: &Path) -> Result<()> {
-    engine.model.params = ck.params;
-    engine.adam = ck.adam;
-    match (engine.occupancy.as_mut(), ck.occupancy) {
-        (Some(grid), Some(values)) => grid
-            .set_values(&values)
-            .with_context(|| format!("{}", path.display()))?,
-        (Some(_), None) => bail!(
-            "{}: the checkpoint has no occupancy grid, but its model marches through one",
-            path.display()
-        ),
-        _ => {}
-    }
-    Ok(())
-}
-
-fn render(args: RenderArgs) -> Result<()> {
-    let mut ck = read_checkpoint(&args.checkpoint)?;
-    ck.config.n_coarse = args.n_coarse.unwrap_or(ck.config.n_coarse);
-    ck.config.n_fine = args.n_fine.unwrap_or(ck.config.n_fine);
-    match ck.config.model.as_str() {
-        "hash" => render_model(args, ck, NerfModel::hash),
-        _ => render_model(args, ck, NerfModel::vanilla),
+impl ImageWriter for Png {
+    fn write_rgb(&self, path: &Path, rgb: &[f32], w: u32, h: u32) -> std::io::Result<()> {
+        let img = image::RgbImage::from_raw(w, h, to_bytes(rgb))
+            .ok_or_else(|| std::io::Error::other("image buffer size"))?;
+        let mut png = Cursor::new(Vec::new());
+        img.write_to(&mut png, image::ImageFormat::Png)
+            .map_err(std::io::Error::other)?;
+        write_file(path, png.get_ref()).map_err(std::io::Error::other)
     }
 }
 
-fn orbit(args: OrbitArgs) -> Result<()> {
-    let ck = read_checkpoint(&args.checkpoint)?;
-    match ck.config.model.as_str() {
-        "hash" => orbit_model(args, ck, NerfModel::hash),
-        _ => orbit_model(args, ck, NerfModel::vanilla),
-    }
+fn to_bytes(rgb: &[f32]) -> Vec<u8> {
+    rgb.iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
+        .collect()
 }
 
-fn render_model<F: Field>(args: RenderArgs, ck: Checkpoint, build: Build<F>) -> Result<()> {
-    let (mut engine, trained_s) = engine_from(ck, &args.checkpoint, args.threads, build)?;
-    let cfg = engine.model.config.clone();
-    let opts = LoadOptions {
-        downscale: args.downscale.unwrap_or(cfg.downscale),
-        images: ImagePolicy::IfPresent,
-        background: cfg.background,
-        default_size: None,
-        ..LoadOptions::default()
-    };
-    let mut cams = match (&args.cameras, &args.data) {
-        (Some(file), _) => nerf_data::read_blender_transforms(file, &opts)?,
-        (None, Some(dir)) => {
-            let format = match args.format {
-                Some(f) => f,
-                None => detect_format(dir)?,
-            };
-            if format == Format::Blender {
-                bail!(
-                    "{}: a Blender scene's held-out views are its transforms_test.json; pass --cameras",
-                    dir.display()
-                );
-            }
-            let (mut all, held_out) = load_split(dir, Some(format), opts, args.holdout_every)?;
-            if held_out.is_empty() {
-                bail!(
-                    "{}: --holdout-every {} holds out no image",
-                    dir.display(),
-                    args.holdout_every
-                );
-            }
-            all.images = held_out;
-            all
-        }
-        (None, None) => bail!("pass --cameras FILE or --data DIR"),
-    };
-    if args.with_images_only {
-        cams.images.retain(|im| im.rgb.is_some());
-    }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let t0 = Instant::now();
-    let bar = ProgressBar::new(cams.images.len() as u64);
-    let mut frames = Vec::new();
-    for im in &cams.images {
-        let img = render_camera(&mut engine, &im.camera, &im.cam_from_world);
-        let (w, h) = (im.camera.width as u32, im.camera.height as u32);
-        to_png(&args.out.join(format!("{}.png", im.name)), &img, w, h)?;
-        if let Some(gt) = &im.rgb {
-            frames.push(FrameMetrics {
-                name: im.name.clone(),
-                psnr: metrics::psnr(&img, gt),
-                ssim: metrics::ssim(&img, gt, w as usize, h as usize),
-            });
-        }
-        bar.inc(1);
-    }
-    bar.finish();
-    let render_seconds = t0.elapsed().as_secs_f64();
-    if !frames.is_empty() {
-        let n = frames.len() as f64;
-        let m = Metrics {
-            mean_psnr: frames.iter().map(|f| f.psnr).sum::<f64>() / n,
-            mean_ssim: frames.iter().map(|f| f.ssim).sum::<f64>() / n,
-            frames,
-            checkpoint_step: engine.step(),
-            checkpoint_seconds: trained_s,
-            render_seconds,
-        };
-        let path = args.out.join("metrics.json");
-        write_bytes(&path, serde_json::to_string_pretty(&m)?.as_bytes())?;
-        println!(
-            "{} frames: mean PSNR {:.2} dB, mean SSIM {:.4} ({:.1} s)",
-            m.frames.len(),
-            m.mean_psnr,
-            m.mean_ssim,
-            render_seconds
-        );
-    } else {
-        println!(
-            "{} frames rendered in {:.1} s (no images to compare)",
-            cams.images.len(),
-            render_seconds
-        );
-    }
-    Ok(())
-}
-
-fn orbit_model<F: Field>(args: OrbitArgs, ck: Checkpoint, build: Build<F>) -> Result<()> {
-    let (mut engine, _) = engine_from(ck, &args.checkpoint, args.threads, build)?;
-    let circle = match &args.data {
-        Some(dir) => {
-            let opts = LoadOptions {
-                images: ImagePolicy::Skip,
-                default_size: Some((800, 800)),
-                ..LoadOptions::default()
-            };
-            let (mut all, held_out) = load_split(dir, args.format, opts, 1)?;
-            all.images.extend(held_out);
-            Circle::of_cameras(&all.images)?
-        }
-        None => Circle::default_circle(),
-    };
-    let s = args.size.max(1);
-    let fov = args.fov_deg.unwrap_or(circle.fov_deg);
-    let f = 0.5 * s as f64 / (0.5 * fov.to_radians()).tan();
-    let camera = Camera::new(
-        CameraId(1),
-        CameraModel::Pinhole,
-        s as u64,
-        s as u64,
-        vec![f, f, 0.5 * s as f64, 0.5 * s as f64],
-    )?;
-    let file =
-        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut enc = gif::Encoder::new(std::io::BufWriter::new(file), s as u16, s as u16, &[])
-        .context("GIF encoder")?;
-    enc.set_repeat(gif::Repeat::Infinite)?;
-    let el = args
-        .elevation_deg
-        .unwrap_or(circle.elevation_deg)
-        .to_radians();
-    let radius = args.radius.unwrap_or(circle.radius);
-    let (e1, up) = (circle.start, circle.up);
-    let e2 = up.cross(&e1);
-    let bar = ProgressBar::new(args.frames as u64);
-    for k in 0..args.frames {
-        let az = 2.0 * std::f64::consts::PI * k as f64 / args.frames as f64;
-        let c =
-            circle.center + radius * (el.cos() * (az.cos() * e1 + az.sin() * e2) + el.sin() * up);
-        let pose =
-            look_at(&c, &circle.center, &up).context("orbit camera looks along the up axis")?;
-        let img = render_camera(&mut engine, &camera, &pose);
-        let bytes: Vec<u8> = img
-            .iter()
-            .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
-            .collect();
-        let mut frame = gif::Frame::from_rgb_speed(s as u16, s as u16, &bytes, 10);
-        frame.delay = 8;
-        enc.write_frame(&frame)?;
-        bar.inc(1);
-    }
-    bar.finish();
-    println!("wrote {} ({} frames)", args.out.display(), args.frames);
-    Ok(())
+/// Writes `bytes` to a temporary file beside `path` and renames it into place (never half a file).
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), cairn_io::IoError> {
+    cairn_io::write_atomic(path, |w| {
+        std::io::Write::write_all(w, bytes).map_err(|source| cairn_io::IoError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    })
 }
