@@ -47,6 +47,8 @@ pub enum PipelineError {
     Core(#[from] cairn_core::CoreError),
     #[error(transparent)]
     Scene(#[from] cairn_scene::SceneError),
+    #[error(transparent)]
+    Nerf(#[from] cairn_nerf::NerfError),
     #[cfg(feature = "demo")]
     #[error("demo scene: {0}")]
     Testkit(#[from] cairn_testkit::TestkitError),

@@ -14,6 +14,8 @@
 //! - [`evaluate`]: a model against ground-truth cameras (rotation and centre errors, relative-pose AUC).
 //! - [`course`]: the course route, calibrated images with precomputed matches, and its figures.
 //! - [`bal`]: bundle adjustment of BAL problems.
+//! - [`nerf`]: datasets as radiance-field training sets and views, orbit GIFs, PSNR curves (training itself is
+//!   `cairn_nerf::train`).
 //! - `demo` (feature `demo`): the pipeline on rendered photos with known cameras, and the keypoint-level demo.
 //! - [`figures`]: keypoints and verified matches drawn for looking at the database stages.
 
@@ -43,6 +45,7 @@ pub mod evaluate;
 mod extract;
 pub mod figures;
 mod matching;
+pub mod nerf;
 pub mod reconstruct;
 mod verify;
 mod workspace;

@@ -71,7 +71,7 @@ fn main() {
         Command::Match(args) => features::run_match(args, quiet),
         Command::Reconstruct(args) => reconstruct::run(args, quiet),
         Command::Evaluate(args) => evaluate::run(args),
-        Command::Nerf { command } => nerf::run(command),
+        Command::Nerf { command } => nerf::run(command, quiet),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

@@ -1,16 +1,18 @@
 //! `cairn nerf train|render|orbit|curve`: the arguments of `cairn-nerf`'s runs ([`cairn_nerf::train`],
-//! [`cairn_nerf::views`]), the datasets they read (`cairn_io::nerf_data`), PNG and GIF encoding, and what
-//! is printed.
+//! [`cairn_nerf::views`]) on the datasets `cairn_pipeline::nerf` reads, and what is printed.
 
-use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use cairn_io::nerf_data::{self, Format, ImagePolicy, LoadOptions, PosedImage};
+use cairn_io::nerf_data::{Format, LoadOptions};
 use cairn_nerf::{
-    AnyEngine, Checkpoint, Circle, ImageWriter, MlpPreset, ModelKind, OrbitOptions, SamplerKind,
-    TrainOptions, Trainer, TrainingSet, View, render_orbit, render_views,
+    AnyEngine, Checkpoint, MlpPreset, ModelKind, OrbitOptions, SamplerKind, TrainOptions, Trainer,
+    render_views,
+};
+use cairn_pipeline::nerf::{
+    PngWriter, RenderViews, orbit_circle, psnr_curve, render_views_of, training_set,
+    write_orbit_gif,
 };
 use clap::{Args, Subcommand, ValueEnum};
 
@@ -217,13 +219,8 @@ pub struct OrbitArgs {
     threads: Option<usize>,
 }
 
-/// Runs `cmd` with progress bars (`run_with(cmd, false)`).
-pub fn run(cmd: NerfCommand) -> Result<()> {
-    run_with(cmd, false)
-}
-
 /// Runs `cmd` on `--threads` threads (default: all cores); `quiet` draws no progress.
-pub fn run_with(cmd: NerfCommand, quiet: bool) -> Result<()> {
+pub fn run(cmd: NerfCommand, quiet: bool) -> Result<()> {
     let threads = match &cmd {
         NerfCommand::Train(a) => a.threads,
         NerfCommand::Render(a) => a.threads,
@@ -247,16 +244,6 @@ pub fn run_with(cmd: NerfCommand, quiet: bool) -> Result<()> {
     }
 }
 
-fn view(im: PosedImage) -> View {
-    View {
-        name: im.name,
-        camera: im.camera,
-        cam_from_world: im.cam_from_world,
-        rgb: im.rgb,
-        alpha: im.alpha,
-    }
-}
-
 fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
     let t_load = Instant::now();
     let opts = LoadOptions {
@@ -265,15 +252,7 @@ fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
         far: a.far,
         ..LoadOptions::default()
     };
-    let split = nerf_data::read_split(&a.data, a.format, &opts, a.holdout_every)?;
-    let d = split.train;
-    let data = TrainingSet {
-        views: d.images.into_iter().map(view).collect(),
-        near: d.near as f32,
-        far: d.far as f32,
-        scene_bound: d.scene_bound.map(|b| b as f32),
-        background: d.background,
-    };
+    let (data, held_out) = training_set(&a.data, a.format, &opts, a.holdout_every)?;
     let options = TrainOptions {
         model: a.model,
         sampler: a.sampler.map(|s| match s {
@@ -305,7 +284,6 @@ fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
         workers: a.workers,
         downscale: a.downscale,
     };
-    let held_out = split.held_out.into_iter().next().map(view);
     let trainer = Trainer::new(data, held_out, options, &a.out)?;
     if let Some((step, seconds)) = trainer.resumed_from() {
         let ckpt = a.out.join("checkpoint.bin");
@@ -325,7 +303,7 @@ fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
         rayon::current_num_threads(),
         t_load.elapsed().as_secs_f64()
     );
-    let report = trainer.run(&Png, bars)?;
+    let report = trainer.run(&PngWriter, bars)?;
     if report.budget_reached {
         eprintln!(
             "time budget reached after {:.1} min",
@@ -366,39 +344,20 @@ fn render(a: RenderArgs, bars: &Bars) -> Result<()> {
     let cfg = engine.config();
     let opts = LoadOptions {
         downscale: a.downscale.unwrap_or(cfg.downscale),
-        images: ImagePolicy::IfPresent,
         background: cfg.background,
         ..LoadOptions::default()
     };
-    let images = match (&a.cameras, &a.data) {
-        (Some(file), _) => nerf_data::read_blender_transforms(file, &opts)?.images,
-        (None, Some(dir)) => {
-            let format = a.format.map_or_else(|| Format::detect(dir), Ok)?;
-            if format == Format::Blender {
-                bail!(
-                    "{}: a Blender scene's held-out views are its transforms_test.json; pass --cameras",
-                    dir.display()
-                );
-            }
-            let held_out =
-                nerf_data::read_split(dir, Some(format), &opts, a.holdout_every)?.held_out;
-            if held_out.is_empty() {
-                bail!(
-                    "{}: --holdout-every {} holds out no image",
-                    dir.display(),
-                    a.holdout_every
-                );
-            }
-            held_out
-        }
+    let which = match (a.cameras, a.data) {
+        (Some(file), _) => RenderViews::Transforms(file),
+        (None, Some(dir)) => RenderViews::HeldOut {
+            dir,
+            format: a.format,
+            holdout_every: a.holdout_every,
+        },
         (None, None) => bail!("pass --cameras FILE or --data DIR"),
     };
-    let views: Vec<View> = images
-        .into_iter()
-        .filter(|im| !a.with_images_only || im.rgb.is_some())
-        .map(view)
-        .collect();
-    let m = render_views(&mut engine, trained_s, &views, &a.out, &Png, bars)?;
+    let views = render_views_of(&which, &opts, a.with_images_only)?;
+    let m = render_views(&mut engine, trained_s, &views, &a.out, &PngWriter, bars)?;
     if m.frames.is_empty() {
         let s = m.render_seconds;
         println!(
@@ -419,18 +378,7 @@ fn render(a: RenderArgs, bars: &Bars) -> Result<()> {
 
 fn orbit(a: OrbitArgs, bars: &Bars) -> Result<()> {
     let (mut engine, _) = load_engine(&a.checkpoint, |ck| ck.config.workers = 0)?;
-    let circle = match &a.data {
-        Some(dir) => {
-            let opts = LoadOptions {
-                images: ImagePolicy::Skip,
-                default_size: Some((800, 800)),
-                ..LoadOptions::default()
-            };
-            let cameras = nerf_data::read_split(dir, a.format, &opts, 1)?.train.images;
-            Circle::of_cameras(&cameras.into_iter().map(view).collect::<Vec<_>>())?
-        }
-        None => Circle::default(),
-    };
+    let circle = orbit_circle(a.data.as_deref(), a.format)?;
     let options = OrbitOptions {
         frames: a.frames,
         size_px: a.size.max(1),
@@ -438,76 +386,13 @@ fn orbit(a: OrbitArgs, bars: &Bars) -> Result<()> {
         radius: a.radius,
         elevation_deg: a.elevation_deg,
     };
-    let s = options.size_px as u16;
-    let mut gif = Vec::new();
-    {
-        let mut enc = gif::Encoder::new(&mut gif, s, s, &[]).context("GIF encoder")?;
-        enc.set_repeat(gif::Repeat::Infinite)?;
-        render_orbit(&mut engine, &circle, &options, bars, |rgb| -> Result<()> {
-            let mut frame = gif::Frame::from_rgb_speed(s, s, &to_bytes(rgb), 10);
-            frame.delay = 8;
-            Ok(enc.write_frame(&frame)?)
-        })?;
-    }
-    write_file(&a.out, &gif)?;
+    write_orbit_gif(&mut engine, &circle, &options, bars, &a.out)?;
     println!("wrote {} ({} frames)", a.out.display(), a.frames);
     Ok(())
 }
 
-/// One point per metrics file: (training minutes, mean PSNR), sorted by time.
 fn curve(args: CurveArgs) -> Result<()> {
-    let mut points = Vec::with_capacity(args.metrics.len());
-    for path in &args.metrics {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-        let field = |k: &str| {
-            v.get(k)
-                .and_then(|x| x.as_f64())
-                .with_context(|| format!("{}: no number `{k}`", path.display()))
-        };
-        points.push((field("checkpoint_seconds")? / 60.0, field("mean_psnr")?));
-    }
-    points.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let chart = cairn_plot::Chart::new(720, 440)
-        .title(args.title)
-        .x_label("training time (min)")
-        .y_label("mean PSNR (dB)")
-        .line("PSNR", points.clone(), cairn_plot::PALETTE[0])
-        .scatter("", points, cairn_plot::PALETTE[0]);
-    cairn_plot::save_png(&chart.render(), &args.out)
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    psnr_curve(&args.metrics, &args.title, &args.out)?;
     println!("wrote {}", args.out.display());
     Ok(())
-}
-
-/// Writes PNG files, each to a temporary file renamed into place.
-struct Png;
-
-impl ImageWriter for Png {
-    fn write_rgb(&self, path: &Path, rgb: &[f32], w: u32, h: u32) -> std::io::Result<()> {
-        let img = image::RgbImage::from_raw(w, h, to_bytes(rgb))
-            .ok_or_else(|| std::io::Error::other("image buffer size"))?;
-        let mut png = Cursor::new(Vec::new());
-        img.write_to(&mut png, image::ImageFormat::Png)
-            .map_err(std::io::Error::other)?;
-        write_file(path, png.get_ref()).map_err(std::io::Error::other)
-    }
-}
-
-fn to_bytes(rgb: &[f32]) -> Vec<u8> {
-    rgb.iter()
-        .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
-        .collect()
-}
-
-/// Writes `bytes` to a temporary file beside `path` and renames it into place (never half a file).
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), cairn_io::IoError> {
-    cairn_io::write_atomic(path, |w| {
-        std::io::Write::write_all(w, bytes).map_err(|source| cairn_io::IoError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
-    })
 }
