@@ -123,3 +123,56 @@ impl Summary {
         self.iterations.len()
     }
 }
+
+impl IterationSummary {
+    /// The header of [`IterationSummary`]'s table rows (Ceres's columns).
+    pub const TABLE_HEADER: &'static str =
+        "iter           cost     gradient      lambda       step   ok  lin_iter    time_s";
+}
+
+impl fmt::Display for IterationSummary {
+    /// One row of the per-iteration table, under [`IterationSummary::TABLE_HEADER`].
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{:>4} {:>14.6e} {:>12.3e} {:>11.3e} {:>10.3e} {:>4} {:>9} {:>9.3}",
+            self.iteration,
+            self.cost,
+            self.gradient_max_norm,
+            self.lambda,
+            self.step_norm,
+            if self.step_accepted { "yes" } else { "no" },
+            self.linear_iterations,
+            self.cumulative_time_s
+        )
+    }
+}
+
+impl fmt::Display for Summary {
+    /// Where the time went, then the costs and why the solver stopped.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let t = &self.times;
+        writeln!(
+            f,
+            "times: setup {:.3} s, evaluate {:.3} s, schur {:.3} s, linear solve {:.3} s, step {:.3} s ({} solver, {} threads)",
+            t.setup_s,
+            t.evaluate_s,
+            t.schur_s,
+            t.linear_solve_s,
+            t.step_s,
+            self.linear_solver,
+            self.num_threads
+        )?;
+        write!(
+            f,
+            "initial cost {:.6e}, final cost {:.6e}, iterations {} ({} successful), {:.3} s: {}{}",
+            self.initial_cost,
+            self.final_cost,
+            self.num_iterations(),
+            self.num_successful_steps,
+            t.total_s,
+            self.termination,
+            if self.usable { "" } else { " (not usable)" }
+        )
+    }
+}

@@ -257,3 +257,57 @@ pub fn keypoint_graph(scene: &SyntheticScene, near: impl Fn(usize, usize) -> boo
             .collect(),
     }
 }
+
+impl std::fmt::Display for PhotoDemoReport {
+    /// The reconstruction's report, then the model against the true cameras.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.reconstruct)?;
+        match &self.comparison {
+            Some(c) => writeln!(
+                f,
+                "Against the true cameras (after Sim(3) alignment): {}/{} photos registered, rotation error \
+                 median {:.4}°, max {:.4}°, centre error median {:.2e}, max {:.2e} of the scene; rendering \
+                 {:.1} s, all {:.1} s",
+                c.num_common,
+                self.num_images,
+                c.median_rotation_error_deg,
+                c.max_rotation_error_deg,
+                c.median_relative_center_error,
+                c.max_relative_center_error,
+                self.render_seconds,
+                self.seconds
+            ),
+            None => writeln!(f, "fewer than two photos registered: nothing to compare"),
+        }
+    }
+}
+
+impl std::fmt::Display for KeypointDemoReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "{}", self.stats)?;
+        let noise = self.config.noise_px;
+        writeln!(
+            f,
+            "Reprojection error of the true model against the noisy keypoints: {:.3} px \
+             (Gaussian noise σ = {noise} px gives σ·√(π/2) = {:.3} px)",
+            self.truth_reprojection_error_px,
+            noise * std::f64::consts::FRAC_PI_2.sqrt()
+        )?;
+        match &self.reconstruction {
+            Some(c) => writeln!(
+                f,
+                "Reconstructed from the keypoints in {:.2} s: {}/{} images registered; after Sim(3) \
+                 alignment rotation error median {:.3}°, max {:.3}°, centre error median {:.2e}, max \
+                 {:.2e} of the scene",
+                self.reconstruction_seconds,
+                c.num_common,
+                c.num_common + c.num_missing,
+                c.median_rotation_error_deg,
+                c.max_rotation_error_deg,
+                c.median_relative_center_error,
+                c.max_relative_center_error
+            ),
+            None => writeln!(f, "the mapper registered fewer than two images"),
+        }
+    }
+}

@@ -229,3 +229,18 @@ fn file_name(p: &Path) -> String {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| p.display().to_string())
 }
+
+impl std::fmt::Display for ExtractReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "features: {} images, {} keypoints, {} already in the database, {} not images, {} unreadable, {:.2} s",
+            self.images,
+            self.keypoints,
+            self.skipped_existing,
+            self.skipped_non_images.len(),
+            self.failed.len(),
+            self.seconds
+        )
+    }
+}

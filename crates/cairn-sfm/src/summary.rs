@@ -94,3 +94,30 @@ pub struct PhaseSeconds {
     /// The final rounds of global bundle adjustment, filtering and retriangulation.
     pub final_ba: f64,
 }
+
+impl std::fmt::Display for SfmSummary {
+    /// What `cairn sfm` prints: the model in one line, then each image not registered and each pair not
+    /// used, with why.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let px = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{v:.3}"));
+        writeln!(
+            f,
+            "registered {}/{} images, {} points, {} observations, mean track length {:.2}, mean reprojection error {} -> {} px",
+            self.num_registered_images,
+            self.num_images,
+            self.num_points,
+            self.num_observations,
+            self.mean_track_length,
+            px(self.mean_reprojection_error_before_final_ba_px),
+            px(self.mean_reprojection_error_after_final_ba_px),
+        )?;
+        for u in &self.unregistered_images {
+            writeln!(f, "not registered: {}: {}", u.image, u.reason)?;
+        }
+        for p in self.pairs.iter().filter(|p| !p.used) {
+            let note = p.note.as_deref().unwrap_or("");
+            writeln!(f, "pair {}-{} not used: {note}", p.image_a, p.image_b)?;
+        }
+        Ok(())
+    }
+}

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use cairn_io::bal::{read_bal, write_bal};
-use cairn_optim::{LinearSolverType, Loss, SolverOptions};
+use cairn_optim::{IterationSummary, LinearSolverType, Loss, SolverOptions};
 use cairn_pipeline::bal::adjust_bal;
 use clap::Args;
 
@@ -51,52 +51,26 @@ pub fn run(args: BaArgs, quiet: bool) -> Result<()> {
             bal.points_in_world.len(),
             bal.observations.len()
         );
-        println!(
-            "{:>4} {:>14} {:>12} {:>11} {:>10} {:>4} {:>9} {:>9}",
-            "iter", "cost", "gradient", "lambda", "step", "ok", "lin_iter", "time_s"
-        );
+        println!("{}", IterationSummary::TABLE_HEADER);
     }
     let summary = adjust_bal(&mut bal, &options, |it| {
         if !quiet {
-            println!(
-                "{:>4} {:>14.6e} {:>12.3e} {:>11.3e} {:>10.3e} {:>4} {:>9} {:>9.3}",
-                it.iteration,
-                it.cost,
-                it.gradient_max_norm,
-                it.lambda,
-                it.step_norm,
-                if it.step_accepted { "yes" } else { "no" },
-                it.linear_iterations,
-                it.cumulative_time_s
-            );
+            println!("{it}");
         }
     })?;
     if let Some(out) = &args.out {
         write_bal(out, &bal).with_context(|| format!("writing {}", out.display()))?;
     }
-    let t = &summary.times;
-    if !quiet {
-        println!(
-            "times: setup {:.3} s, evaluate {:.3} s, schur {:.3} s, linear solve {:.3} s, step {:.3} s ({} solver, {} threads)",
-            t.setup_s,
-            t.evaluate_s,
-            t.schur_s,
-            t.linear_solve_s,
-            t.step_s,
-            summary.linear_solver,
-            summary.num_threads
-        );
-    }
+    let text = summary.to_string();
+    // Quiet: only the final line (the costs and why the solver stopped).
+    let shown = if quiet {
+        text.lines().last().unwrap_or("")
+    } else {
+        &text
+    };
     println!(
-        "initial cost {:.6e}, final cost {:.6e}, iterations {} ({} successful), {:.3} s ({:.3} s with reading): {}{}",
-        summary.initial_cost,
-        summary.final_cost,
-        summary.num_iterations(),
-        summary.num_successful_steps,
-        t.total_s,
-        start.elapsed().as_secs_f64(),
-        summary.termination,
-        if summary.usable { "" } else { " (not usable)" }
+        "{shown} ({:.3} s with reading)",
+        start.elapsed().as_secs_f64()
     );
     Ok(())
 }

@@ -84,23 +84,7 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
         options.num_images, options.width, options.height, options.camera_model, options.seed
     );
     let r = photo_demo(&workspace, &options, &Bars::new(quiet))?;
-    print!("{}", r.reconstruct);
-    let Some(c) = &r.comparison else {
-        bail!("fewer than two photos were registered: nothing to compare with the truth");
-    };
-    println!(
-        "Against the true cameras (after Sim(3) alignment): {}/{} photos registered, rotation error \
-         median {:.4}°, max {:.4}°, centre error median {:.2e}, max {:.2e} of the scene; rendering {:.1} s, \
-         all {:.1} s",
-        c.num_common,
-        r.num_images,
-        c.median_rotation_error_deg,
-        c.max_rotation_error_deg,
-        c.median_relative_center_error,
-        c.max_relative_center_error,
-        r.render_seconds,
-        r.seconds
-    );
+    print!("{r}");
     println!(
         "Wrote {} (photos), {} (their cameras), {} (the model) and {}",
         workspace.images().display(),
@@ -108,6 +92,9 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
         workspace.sparse(0).display(),
         workspace.report().join("demo.json").display()
     );
+    let Some(c) = &r.comparison else {
+        bail!("fewer than two photos were registered: nothing to compare with the truth");
+    };
     if c.num_common < r.num_images || c.max_rotation_error_deg >= MAX_ROTATION_ERROR_DEG {
         bail!(
             "the demo expects every photo registered with rotation errors below {MAX_ROTATION_ERROR_DEG}°"
@@ -153,27 +140,9 @@ fn run_keypoints(args: &DemoArgs, workspace: &Workspace) -> Result<()> {
     if r.read_back.as_ref().is_none_or(|c| c.num_missing > 0) {
         bail!("images were lost writing the true model");
     }
-    println!("{}", r.stats);
-    println!(
-        "Reprojection error of the true model against the noisy keypoints: {:.3} px \
-         (Gaussian noise σ = {} px gives σ·√(π/2) = {:.3} px)",
-        r.truth_reprojection_error_px,
-        args.noise_px,
-        args.noise_px * std::f64::consts::FRAC_PI_2.sqrt()
-    );
-    let Some(c) = &r.reconstruction else {
+    print!("{r}");
+    if r.reconstruction.is_none() {
         bail!("the mapper registered fewer than two images");
-    };
-    println!(
-        "Reconstructed from the keypoints in {:.2} s: {}/{} images registered; after Sim(3) alignment \
-         rotation error median {:.3}°, max {:.3}°, centre error median {:.2e}, max {:.2e} of the scene",
-        r.reconstruction_seconds,
-        c.num_common,
-        c.num_common + c.num_missing,
-        c.median_rotation_error_deg,
-        c.max_rotation_error_deg,
-        c.median_relative_center_error,
-        c.max_relative_center_error
-    );
+    }
     Ok(())
 }

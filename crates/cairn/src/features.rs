@@ -125,15 +125,7 @@ pub fn run_features(args: FeaturesArgs, quiet: bool) -> Result<()> {
     if let Some(dir) = &args.debug_dir {
         draw_keypoints(&db, &args.images, dir)?;
     }
-    println!(
-        "features: {} images, {} keypoints, {} already in the database, {} not images, {} unreadable, {:.2} s",
-        r.images,
-        r.keypoints,
-        r.skipped_existing,
-        r.skipped_non_images.len(),
-        r.failed.len(),
-        r.seconds
-    );
+    println!("{r}");
     if r.images == 0 && r.skipped_existing == 0 {
         bail!("no image of {} could be read", args.images.display());
     }

@@ -54,29 +54,7 @@ pub fn run(args: SfmArgs, quiet: bool) -> Result<()> {
         &options,
         &Bars::new(quiet),
     )?;
-    let s = &out.summary;
-    let px = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{v:.3}"));
-    println!(
-        "registered {}/{} images, {} points, {} observations, mean track length {:.2}, mean reprojection error {} -> {} px; model in {}",
-        s.num_registered_images,
-        s.num_images,
-        s.num_points,
-        s.num_observations,
-        s.mean_track_length,
-        px(s.mean_reprojection_error_before_final_ba_px),
-        px(s.mean_reprojection_error_after_final_ba_px),
-        workspace.sparse(0).display()
-    );
-    for f in &s.unregistered_images {
-        println!("not registered: {}: {}", f.image, f.reason);
-    }
-    for p in s.pairs.iter().filter(|p| !p.used) {
-        println!(
-            "pair {}-{} not used: {}",
-            p.image_a,
-            p.image_b,
-            p.note.as_deref().unwrap_or("")
-        );
-    }
+    print!("{}", out.summary);
+    println!("model in {}", workspace.sparse(0).display());
     Ok(())
 }
