@@ -79,7 +79,7 @@ pub fn render_views_of(
                 return Err(PipelineError::InvalidOption {
                     name: "data",
                     reason: format!(
-                        "{}: a Blender scene's held-out views are its transforms_test.json (pass it as the cameras)",
+                        "{}: a Blender scene's held-out views are its transforms_test.json: pass --cameras FILE (`nerf render`) instead of the folder",
                         dir.display()
                     ),
                 });

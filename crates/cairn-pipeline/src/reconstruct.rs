@@ -204,6 +204,10 @@ fn run(
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder of images"),
         });
     }
+    std::fs::create_dir_all(workspace.root()).map_err(|source| PipelineError::Io {
+        path: workspace.root().to_path_buf(),
+        source,
+    })?;
     let mut db = Database::open(&workspace.database())?;
     let mut stages = Vec::new();
 

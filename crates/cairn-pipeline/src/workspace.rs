@@ -22,6 +22,12 @@ pub struct Workspace {
 }
 
 impl Workspace {
+    /// The workspace at `root`, as paths only: nothing is created until a stage writes (so that bad input
+    /// leaves no folder behind).
+    pub fn at(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
     /// The workspace at `root`, created when missing.
     pub fn create(root: impl Into<PathBuf>) -> Result<Self, PipelineError> {
         let root = root.into();

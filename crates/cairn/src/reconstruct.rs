@@ -99,7 +99,7 @@ impl ReconstructArgs {
 }
 
 pub fn run(args: ReconstructArgs, quiet: bool) -> Result<()> {
-    let workspace = Workspace::create(&args.out)?;
+    let workspace = Workspace::at(&args.out);
     let out = reconstruct(&args.images, &workspace, &args.options(), &Bars::new(quiet))?;
     print!("{}", out.report);
     if out.models.is_empty() {

@@ -37,7 +37,7 @@ pub struct SfmArgs {
 }
 
 pub fn run(args: SfmArgs, quiet: bool) -> Result<()> {
-    let workspace = Workspace::create(&args.out)?;
+    let workspace = Workspace::at(&args.out);
     let options = CourseOptions {
         images_dir: args.images_dir.clone(),
         num_images: args.num_images,
