@@ -1,20 +1,7 @@
 //! EXIF focal lengths of the real photos in `../shared/data` (skipped when the data is absent).
 
 use cairn_features::exif::read_exif_focal;
-use cairn_testkit::data::dataset;
-
-fn first_jpeg(dir: &std::path::Path) -> std::path::PathBuf {
-    let mut files: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
-        })
-        .collect();
-    files.sort();
-    files.remove(0)
-}
+use cairn_testkit::data::{dataset, first_jpeg};
 
 #[test]
 fn exif_of_the_real_photos() {

@@ -3,20 +3,7 @@
 
 use cairn_core::NoProgress;
 use cairn_pipeline::{Database, extract_folder};
-use cairn_testkit::data::dataset;
-
-fn first_jpeg(dir: &std::path::Path) -> std::path::PathBuf {
-    let mut files: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
-        })
-        .collect();
-    files.sort();
-    files.remove(0)
-}
+use cairn_testkit::data::{dataset, first_jpeg};
 
 #[test]
 fn extraction_takes_the_exif_focal_length_as_a_known_prior() {

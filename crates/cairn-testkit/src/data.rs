@@ -54,3 +54,22 @@ pub fn dataset(relative: &str) -> Option<PathBuf> {
     );
     None
 }
+
+/// The first JPEG photo of `dir` in name order (`.jpg` or `.jpeg`, any case), for tests that need one real
+/// photo of a dataset.
+///
+/// # Panics
+/// When `dir` cannot be read or holds no JPEG: the dataset is not what the test expects.
+pub fn first_jpeg(dir: &std::path::Path) -> PathBuf {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+        })
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "{}: no JPEG photo", dir.display());
+    files.swap_remove(0)
+}
