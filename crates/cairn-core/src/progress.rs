@@ -26,8 +26,6 @@ pub enum Stage {
     Training,
     /// Rendering views of a radiance field, one unit per view or frame.
     RenderingViews,
-    /// Bundle adjustment, one unit per iteration.
-    BundleAdjustment,
 }
 
 impl Stage {
@@ -41,7 +39,6 @@ impl Stage {
             Stage::Rendering => "rendering",
             Stage::Training => "training",
             Stage::RenderingViews => "views",
-            Stage::BundleAdjustment => "bundle adjustment",
         }
     }
 }

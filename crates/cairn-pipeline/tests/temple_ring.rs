@@ -2,7 +2,9 @@
 //! `cairn_pipeline::reconstruct` registers every image with a relative-pose AUC@1° above COLMAP 4.2.1's
 //! 70.5 (BENCHMARKS.md), and the run's seed reaches geometric verification.
 
-use cairn_core::{CameraModel, NoProgress};
+use std::sync::Mutex;
+
+use cairn_core::{CameraModel, NoProgress, Progress, Stage};
 use cairn_io::ground_truth::GroundTruthFormat;
 use cairn_pipeline::{
     Align, CameraOptions, Database, ReconstructOptions, Workspace, evaluate_model, reconstruct,
@@ -25,7 +27,24 @@ fn temple_ring_reconstructs_every_image_above_colmaps_auc() {
         },
         ..ReconstructOptions::default()
     };
-    let out = reconstruct(&images, &workspace, &options, &NoProgress).unwrap();
+    let progress = Recorder::default();
+    let out = reconstruct(&images, &workspace, &options, &progress).unwrap();
+    // Each stage reported its work from start to end: (stage, total, last count, ended).
+    let stages = progress.stages.into_inner().unwrap();
+    let want = [
+        (Stage::Features, 47),
+        (Stage::Matching, 1081),
+        (Stage::Verification, 1081),
+        (Stage::Mapping, 47),
+        (Stage::Outputs, 1),
+    ];
+    assert_eq!(stages.len(), want.len(), "{stages:?}");
+    for ((stage, total, done, ended), (want_stage, want_total)) in stages.iter().zip(want) {
+        assert_eq!(
+            (*stage, *total, *done, *ended),
+            (want_stage, want_total, want_total, true)
+        );
+    }
     assert_eq!(out.report.num_images, 47);
     assert_eq!(
         out.models[0].num_reg_images(),
@@ -69,4 +88,26 @@ fn geometries(path: &std::path::Path) -> Vec<cairn_sfm::PairGeometry> {
                 .unwrap()
         })
         .collect()
+}
+
+/// Records each stage's total, its last count and whether it ended.
+#[derive(Default)]
+struct Recorder {
+    stages: Mutex<Vec<(Stage, u64, u64, bool)>>,
+}
+
+impl Progress for Recorder {
+    fn begin(&self, stage: Stage, total: u64) {
+        self.stages.lock().unwrap().push((stage, total, 0, false));
+    }
+    fn advance_to(&self, done: u64) {
+        if let Some(s) = self.stages.lock().unwrap().last_mut() {
+            s.2 = s.2.max(done);
+        }
+    }
+    fn end(&self) {
+        if let Some(s) = self.stages.lock().unwrap().last_mut() {
+            s.3 = true;
+        }
+    }
 }
