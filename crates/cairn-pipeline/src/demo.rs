@@ -70,6 +70,9 @@ impl Default for PhotoDemoOptions {
     }
 }
 
+/// The demo's promise: every photo registered, every rotation within this of the truth.
+pub const DEMO_MAX_ROTATION_ERROR_DEG: f64 = 0.1;
+
 /// What [`photo_demo`] did: `report/demo.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct PhotoDemoReport {
@@ -255,6 +258,16 @@ pub fn keypoint_graph(scene: &SyntheticScene, near: impl Fn(usize, usize) -> boo
                 geometry: None,
             })
             .collect(),
+    }
+}
+
+impl PhotoDemoReport {
+    /// Every photo registered, every rotation within [`DEMO_MAX_ROTATION_ERROR_DEG`] of the truth.
+    pub fn kept_its_promise(&self) -> bool {
+        self.comparison.as_ref().is_some_and(|c| {
+            c.num_common == self.num_images
+                && c.max_rotation_error_deg < DEMO_MAX_ROTATION_ERROR_DEG
+        })
     }
 }
 

@@ -39,6 +39,21 @@ impl Default for CameraOptions {
     }
 }
 
+impl CameraOptions {
+    /// Given parameters must fit the model (count and values).
+    pub fn validate(&self) -> Result<(), PipelineError> {
+        if let Some(p) = &self.params {
+            self.model
+                .validate_params(p)
+                .map_err(|e| PipelineError::InvalidOption {
+                    name: "camera_params",
+                    reason: e.to_string(),
+                })?;
+        }
+        Ok(())
+    }
+}
+
 /// What [`extract_folder`] did.
 #[derive(Debug, Default)]
 pub struct ExtractReport {
@@ -97,14 +112,7 @@ pub fn extract_folder(
     progress: &dyn Progress,
 ) -> Result<ExtractReport, PipelineError> {
     sift.validate()?;
-    if let Some(p) = &cams.params {
-        cams.model
-            .validate_params(p)
-            .map_err(|e| PipelineError::InvalidOption {
-                name: "camera_params",
-                reason: e.to_string(),
-            })?;
-    }
+    cams.validate()?;
     let t0 = Instant::now();
     let (paths, others) = list_images(dir)?;
     let mut report = ExtractReport {

@@ -63,6 +63,29 @@ pub use reconstruct::{
 pub use verify::{VerifyReport, verify_database};
 pub use workspace::Workspace;
 
+/// Runs `f` on a rayon pool of `threads` workers, built once for the whole call (every stage inside runs
+/// on it, bundle adjustment included); `None`, or the current pool's size, runs `f` where it is.
+pub fn with_threads<T: Send>(
+    threads: Option<usize>,
+    f: impl FnOnce() -> T + Send,
+) -> Result<T, PipelineError> {
+    match threads {
+        Some(0) => Err(PipelineError::InvalidOption {
+            name: "threads",
+            reason: "must be at least 1 (or unset for all cores)".into(),
+        }),
+        Some(n) if n != rayon::current_num_threads() => Ok(rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| PipelineError::InvalidOption {
+                name: "threads",
+                reason: e.to_string(),
+            })?
+            .install(f)),
+        _ => Ok(f()),
+    }
+}
+
 /// Writes `value` as pretty JSON to `path` through a temporary file renamed into place, creating the
 /// folder.
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), PipelineError> {

@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 
 use cairn_core::Progress;
 use cairn_io::nerf_data::{self, Format, ImagePolicy, LoadOptions, PosedImage};
-use cairn_nerf::{AnyEngine, Circle, ImageWriter, OrbitOptions, TrainingSet, View, render_orbit};
+use cairn_nerf::{
+    AnyEngine, Checkpoint, Circle, ImageWriter, OrbitOptions, TrainingSet, View, render_orbit,
+};
 
 use crate::PipelineError;
 
@@ -41,6 +43,22 @@ pub fn training_set(
         background: d.background,
     };
     Ok((set, split.held_out.into_iter().next().map(view_of)))
+}
+
+/// The checkpoint at `path` as an engine to render with, and its training seconds. Renders run one logical
+/// worker per thread (they do not depend on the count); `n_coarse`/`n_fine` replace the training's
+/// samples per ray (more integrate the trained field more finely; the parameters stay as they are).
+pub fn engine_for_rendering(
+    path: &Path,
+    n_coarse: Option<usize>,
+    n_fine: Option<usize>,
+) -> Result<(AnyEngine, f64), PipelineError> {
+    let mut ck = Checkpoint::read_file(path)?;
+    ck.config.workers = 0;
+    ck.config.n_coarse = n_coarse.unwrap_or(ck.config.n_coarse);
+    ck.config.n_fine = n_fine.unwrap_or(ck.config.n_fine);
+    let trained_s = ck.elapsed_s;
+    Ok((AnyEngine::from_checkpoint(ck)?, trained_s))
 }
 
 /// Which views `nerf render` draws.

@@ -24,7 +24,7 @@ use crate::database::Database;
 use crate::extract::{CameraOptions, extract_folder};
 use crate::matching::match_database;
 use crate::verify::verify_database;
-use crate::{PipelineError, Workspace, write_json};
+use crate::{PipelineError, Workspace, with_threads, write_json};
 
 /// Options of [`reconstruct`]. Defaults are those of `cairn reconstruct`.
 #[derive(Clone, Debug)]
@@ -83,22 +83,8 @@ impl ReconstructOptions {
                 reason: "must be at least 1".into(),
             });
         }
-        if self.threads == Some(0) {
-            return Err(PipelineError::InvalidOption {
-                name: "threads",
-                reason: "must be at least 1 (or unset for all cores)".into(),
-            });
-        }
-        if let Some(p) = &self.cameras.params {
-            self.cameras
-                .model
-                .validate_params(p)
-                .map_err(|e| PipelineError::InvalidOption {
-                    name: "camera_params",
-                    reason: e.to_string(),
-                })?;
-        }
-        Ok(())
+        // `threads` is checked where the pool is built (`with_threads`), before any work.
+        self.cameras.validate()
     }
 }
 
@@ -176,19 +162,11 @@ pub fn reconstruct(
     progress: &dyn Progress,
 ) -> Result<ReconstructOutput, PipelineError> {
     options.validate()?;
-    match options.threads {
-        // One pool for the whole run: every stage, the mapper's hundreds of bundle adjustments
-        // included, runs on it.
-        Some(n) if n != rayon::current_num_threads() => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .map_err(|e| PipelineError::InvalidOption {
-                name: "threads",
-                reason: e.to_string(),
-            })?
-            .install(|| run(images_dir, workspace, options, progress)),
-        _ => run(images_dir, workspace, options, progress),
-    }
+    // One pool for the whole run: every stage, the mapper's hundreds of bundle adjustments included,
+    // runs on it.
+    with_threads(options.threads, || {
+        run(images_dir, workspace, options, progress)
+    })?
 }
 
 fn run(

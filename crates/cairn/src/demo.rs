@@ -8,7 +8,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use cairn_core::CameraModel;
 use cairn_pipeline::Workspace;
-use cairn_pipeline::demo::{PhotoDemoOptions, demo_distortion, keypoint_demo, photo_demo};
+use cairn_pipeline::demo::{
+    DEMO_MAX_ROTATION_ERROR_DEG, PhotoDemoOptions, demo_distortion, keypoint_demo, photo_demo,
+};
 use cairn_testkit::{CameraLayout, SceneConfig};
 use clap::{Args, ValueEnum};
 
@@ -62,9 +64,6 @@ enum Layout {
     Forward,
 }
 
-/// The demo's promise: every photo registered, every rotation within this of the truth.
-const MAX_ROTATION_ERROR_DEG: f64 = 0.1;
-
 pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
     let workspace = Workspace::create(&args.out)?;
     if args.keypoints {
@@ -92,12 +91,9 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
         workspace.sparse(0).display(),
         workspace.report().join("demo.json").display()
     );
-    let Some(c) = &r.comparison else {
-        bail!("fewer than two photos were registered: nothing to compare with the truth");
-    };
-    if c.num_common < r.num_images || c.max_rotation_error_deg >= MAX_ROTATION_ERROR_DEG {
+    if !r.kept_its_promise() {
         bail!(
-            "the demo expects every photo registered with rotation errors below {MAX_ROTATION_ERROR_DEG}°"
+            "the demo expects every photo registered with rotation errors below {DEMO_MAX_ROTATION_ERROR_DEG}°"
         );
     }
     Ok(())

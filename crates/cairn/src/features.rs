@@ -14,12 +14,14 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use cairn_core::CameraModel;
 use cairn_features::pairs::{PairSelection, read_pair_list};
 use cairn_features::{MatchOptions, SiftOptions};
 use cairn_pipeline::figures::{draw_keypoints, draw_verified_pairs};
-use cairn_pipeline::{CameraOptions, Database, extract_folder, match_database, verify_database};
+use cairn_pipeline::{
+    CameraOptions, Database, extract_folder, match_database, verify_database, with_threads,
+};
 use clap::Args;
 
 use crate::progress::Bars;
@@ -88,19 +90,16 @@ pub struct MatchArgs {
     pub threads: Option<usize>,
 }
 
-/// Caps the global pool, which every stage of these commands runs on.
-pub fn set_threads(threads: Option<usize>) -> Result<()> {
-    if let Some(n) = threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n.max(1))
-            .build_global()
-            .context("setting up the worker threads")?;
-    }
-    Ok(())
+/// `--threads 0` means one, as it always has.
+pub fn run_features(args: FeaturesArgs, quiet: bool) -> Result<()> {
+    with_threads(args.threads.map(|n| n.max(1)), || features(args, quiet))?
 }
 
-pub fn run_features(args: FeaturesArgs, quiet: bool) -> Result<()> {
-    set_threads(args.threads)?;
+pub fn run_match(args: MatchArgs, quiet: bool) -> Result<()> {
+    with_threads(args.threads.map(|n| n.max(1)), || matching(args, quiet))?
+}
+
+fn features(args: FeaturesArgs, quiet: bool) -> Result<()> {
     if !args.images.is_dir() {
         bail!("{}: not a folder of images", args.images.display());
     }
@@ -132,8 +131,7 @@ pub fn run_features(args: FeaturesArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-pub fn run_match(args: MatchArgs, quiet: bool) -> Result<()> {
-    set_threads(args.threads)?;
+fn matching(args: MatchArgs, quiet: bool) -> Result<()> {
     if !args.database.is_file() {
         bail!(
             "{}: no such database (run `cairn features` first)",

@@ -1,19 +1,19 @@
 //! `cairn nerf train|render|orbit|curve`: the arguments of `cairn-nerf`'s runs ([`cairn_nerf::train`],
 //! [`cairn_nerf::views`]) on the datasets `cairn_pipeline::nerf` reads, and what is printed.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use cairn_io::nerf_data::{Format, LoadOptions};
 use cairn_nerf::{
-    AnyEngine, Checkpoint, MlpPreset, ModelKind, OrbitOptions, SamplerKind, TrainOptions, Trainer,
-    render_views,
+    MlpPreset, ModelKind, OrbitOptions, SamplerKind, TrainOptions, Trainer, render_views,
 };
 use cairn_pipeline::nerf::{
-    PngWriter, RenderViews, orbit_circle, psnr_curve, render_views_of, training_set,
-    write_orbit_gif,
+    PngWriter, RenderViews, engine_for_rendering, orbit_circle, psnr_curve, render_views_of,
+    training_set, write_orbit_gif,
 };
+use cairn_pipeline::with_threads;
 use clap::{Args, Subcommand, ValueEnum};
 
 use crate::progress::Bars;
@@ -234,14 +234,8 @@ pub fn run(cmd: NerfCommand, quiet: bool) -> Result<()> {
         NerfCommand::Orbit(a) => orbit(a, &bars),
         NerfCommand::Curve(a) => curve(a),
     };
-    match threads {
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n.max(1))
-            .build()
-            .context("starting the worker threads")?
-            .install(go),
-        None => go(),
-    }
+    // `--threads 0` means one, as it always has.
+    with_threads(threads.map(|n| n.max(1)), go)?
 }
 
 fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
@@ -324,23 +318,8 @@ fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
     Ok(())
 }
 
-/// The checkpoint at `path` as an engine, with its training seconds; `configure` may change the
-/// settings that leave the parameters as they are (samples per ray).
-fn load_engine(path: &Path, configure: impl FnOnce(&mut Checkpoint)) -> Result<(AnyEngine, f64)> {
-    let mut ck = Checkpoint::read_file(path)?;
-    configure(&mut ck);
-    let trained_s = ck.elapsed_s;
-    let engine = AnyEngine::from_checkpoint(ck).with_context(|| path.display().to_string())?;
-    Ok((engine, trained_s))
-}
-
 fn render(a: RenderArgs, bars: &Bars) -> Result<()> {
-    let (mut engine, trained_s) = load_engine(&a.checkpoint, |ck| {
-        // Renders do not depend on the worker count: one per thread, as many as run at once.
-        ck.config.workers = 0;
-        ck.config.n_coarse = a.n_coarse.unwrap_or(ck.config.n_coarse);
-        ck.config.n_fine = a.n_fine.unwrap_or(ck.config.n_fine);
-    })?;
+    let (mut engine, trained_s) = engine_for_rendering(&a.checkpoint, a.n_coarse, a.n_fine)?;
     let cfg = engine.config();
     let opts = LoadOptions {
         downscale: a.downscale.unwrap_or(cfg.downscale),
@@ -377,7 +356,7 @@ fn render(a: RenderArgs, bars: &Bars) -> Result<()> {
 }
 
 fn orbit(a: OrbitArgs, bars: &Bars) -> Result<()> {
-    let (mut engine, _) = load_engine(&a.checkpoint, |ck| ck.config.workers = 0)?;
+    let (mut engine, _) = engine_for_rendering(&a.checkpoint, None, None)?;
     let circle = orbit_circle(a.data.as_deref(), a.format)?;
     let options = OrbitOptions {
         frames: a.frames,
