@@ -2,7 +2,8 @@
 //!
 //! - [`colmap`]: COLMAP's `cameras`, `images` and `points3D` files, text and binary, byte-compatible with
 //!   COLMAP (numbers in text as C's `%.17g`, which round-trips every `f64`). COLMAP ≥ 3.12's extra
-//!   `rigs`/`frames` files are ignored.
+//!   `rigs`/`frames` files are ignored. Also the dense workspace's files: depth and normal maps,
+//!   `fused.ply.vis`, and the stereo tools' `patch-match.cfg` and `fusion.cfg`.
 //! - [`ground_truth`]: benchmark cameras (Middlebury `*_par.txt`, Strecha `.camera`, a COLMAP model).
 //! - [`course`]: the course's match files (`matchingI.txt`) and `calibration.txt`.
 //! - [`nerf_data`]: posed images for radiance fields (Blender `transforms_*.json`, LLFF, COLMAP + images).

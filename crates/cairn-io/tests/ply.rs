@@ -148,3 +148,43 @@ fn refuses_to_write_bad_clouds() {
     assert!(write_ply(&path, &c, PlyOptions::default()).is_err());
     assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
 }
+
+#[test]
+fn writes_colmaps_fused_ply_layout() {
+    // COLMAP's fused.ply: x y z (float), nx ny nz (float), red green blue (uchar), in this order.
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("fused.ply");
+    let c = cloud(true, true);
+    write_ply(&path, &c, PlyOptions::default()).unwrap();
+    assert_eq!(read_ply(&path).unwrap(), c);
+    let bytes = std::fs::read(&path).unwrap();
+    let end = b"end_header\n";
+    let body = bytes.windows(end.len()).position(|w| w == end).unwrap() + end.len();
+    let header = std::str::from_utf8(&bytes[..body]).unwrap();
+    let properties: Vec<&str> = header
+        .lines()
+        .filter_map(|l| l.strip_prefix("property "))
+        .collect();
+    assert_eq!(
+        properties,
+        [
+            "float x",
+            "float y",
+            "float z",
+            "float nx",
+            "float ny",
+            "float nz",
+            "uchar red",
+            "uchar green",
+            "uchar blue"
+        ]
+    );
+    // 27 bytes per vertex; the first one's fields in that order.
+    assert_eq!(bytes.len() - body, 27 * c.len());
+    let f =
+        |k: usize| f32::from_le_bytes(bytes[body + 4 * k..body + 4 * k + 4].try_into().unwrap());
+    let p = c.positions[0].map(|v| v as f32);
+    assert_eq!([f(0), f(1), f(2)], p);
+    assert_eq!([f(3), f(4), f(5)], c.normals.as_ref().unwrap()[0]);
+    assert_eq!(bytes[body + 24..body + 27], c.colors.as_ref().unwrap()[0]);
+}

@@ -25,14 +25,14 @@ pub fn read_binary(dir: &Path) -> Result<Reconstruction, IoError> {
 }
 
 /// A read position in a file's bytes; every error names the file and the byte offset.
-struct Reader<'a> {
-    path: &'a Path,
-    data: &'a [u8],
-    pos: usize,
+pub(super) struct Reader<'a> {
+    pub(super) path: &'a Path,
+    pub(super) data: &'a [u8],
+    pub(super) pos: usize,
 }
 
 impl<'a> Reader<'a> {
-    fn err_at(&self, offset: usize, message: String) -> IoError {
+    pub(super) fn err_at(&self, offset: usize, message: String) -> IoError {
         IoError::Binary {
             path: self.path.to_path_buf(),
             offset: offset as u64,
@@ -64,13 +64,13 @@ impl<'a> Reader<'a> {
     fn u8(&mut self, what: impl std::fmt::Display + Copy) -> Result<u8, IoError> {
         Ok(self.take::<1>(what)?[0])
     }
-    fn u32(&mut self, what: impl std::fmt::Display + Copy) -> Result<u32, IoError> {
+    pub(super) fn u32(&mut self, what: impl std::fmt::Display + Copy) -> Result<u32, IoError> {
         Ok(u32::from_le_bytes(self.take(what)?))
     }
     fn i32(&mut self, what: impl std::fmt::Display + Copy) -> Result<i32, IoError> {
         Ok(i32::from_le_bytes(self.take(what)?))
     }
-    fn u64(&mut self, what: impl std::fmt::Display + Copy) -> Result<u64, IoError> {
+    pub(super) fn u64(&mut self, what: impl std::fmt::Display + Copy) -> Result<u64, IoError> {
         Ok(u64::from_le_bytes(self.take(what)?))
     }
     fn f64(&mut self, what: impl std::fmt::Display + Copy) -> Result<f64, IoError> {
@@ -105,7 +105,7 @@ impl<'a> Reader<'a> {
     }
 
     /// A record count, checked against the bytes left (each record takes at least `min_size`).
-    fn count(
+    pub(super) fn count(
         &mut self,
         what: impl std::fmt::Display + Copy,
         min_size: u64,
@@ -122,7 +122,7 @@ impl<'a> Reader<'a> {
         Ok(n as usize)
     }
 
-    fn finish(&self) -> Result<(), IoError> {
+    pub(super) fn finish(&self) -> Result<(), IoError> {
         if self.pos == self.data.len() {
             Ok(())
         } else {

@@ -5,8 +5,13 @@
 //! quaternions (w, x, y, z) of `cam_from_world`, and pixels with the first pixel's centre at (0.5, 0.5),
 //! which is Cairn's own convention, so nothing is converted. Only registered images are written, as COLMAP
 //! does. Containers keep file order, so an unchanged model converted text ↔ binary comes back byte for byte.
+//!
+//! The dense workspace's own files: depth and normal maps ([`DenseMap`], [`read_dense_map`]), the fused
+//! cloud's visibility ([`read_fusion_visibility`]), and `patch-match.cfg` and `fusion.cfg`
+//! ([`read_patch_match_config`], [`read_fusion_config`]), each with its writer.
 
 mod binary;
+mod dense;
 mod text;
 
 use std::path::{Path, PathBuf};
@@ -19,6 +24,11 @@ use cairn_scene::{Image, Point3D, Reconstruction};
 use crate::IoError;
 
 pub use binary::{read_binary, read_cameras_binary, read_points3d_binary, write_binary};
+pub use dense::{
+    DenseMap, read_dense_map, read_dense_map_header, read_fusion_config, read_fusion_visibility,
+    read_patch_match_config, write_dense_map, write_fusion_config, write_fusion_visibility,
+    write_patch_match_config,
+};
 pub use text::{read_cameras_text, read_points3d_text, read_text, write_text};
 
 /// Text (`.txt`) or binary (`.bin`) model files.
