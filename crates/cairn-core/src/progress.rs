@@ -26,6 +26,14 @@ pub enum Stage {
     Training,
     /// Rendering views of a radiance field, one unit per view or frame.
     RenderingViews,
+    /// Undistorting the registered images into the dense workspace, one unit per image.
+    Undistortion,
+    /// PatchMatch stereo from the photos alone, one unit per image.
+    Stereo,
+    /// PatchMatch's geometric-consistency pass, one unit per image.
+    GeometricStereo,
+    /// Fusing the depth maps into a cloud, one unit per image.
+    Fusion,
 }
 
 impl Stage {
@@ -39,6 +47,10 @@ impl Stage {
             Stage::Rendering => "rendering",
             Stage::Training => "training",
             Stage::RenderingViews => "views",
+            Stage::Undistortion => "undistortion",
+            Stage::Stereo => "stereo",
+            Stage::GeometricStereo => "geometric stereo",
+            Stage::Fusion => "fusion",
         }
     }
 }

@@ -321,6 +321,8 @@ struct Level<'a> {
     depth_range: [f32; 2],
     /// Evaluate every source for every candidate (the full view selection), or only the pixel's own.
     full_selection: bool,
+    /// Run the AVX2 window kernel.
+    avx2: bool,
     seed: u64,
 }
 
@@ -488,60 +490,15 @@ impl Level<'_> {
                 return 2.0;
             }
         }
-        let data = &src.image.data[..];
-        let stride = src.image.width;
-        let o = self.offsets;
-        // The bound lets the compiler drop the index checks, which is what lets the loops vectorise.
-        let n = o.len.min(MAX_WINDOW);
-        // Three passes over fixed-size arrays, each of which vectorises: the projections with their integer
-        // and fractional parts, the four reads of each sample, then the bilinear values and weighted sums.
-        let mut fxs = [0.0f32; MAX_WINDOW];
-        let mut fys = [0.0f32; MAX_WINDOW];
-        let mut idx = [0i32; MAX_WINDOW];
-        // Clamping keeps every read inside the image whatever the rounding (the corner test above already
-        // put the window inside), which is what makes the unchecked reads below sound.
-        let max_idx = (data.len() - stride - 2) as i32;
-        for i in 0..n {
-            let inv_z = 1.0 / (h0[2] + o.du[i] * hm[6] + o.dv[i] * hm[7]);
-            let u = (h0[0] + o.du[i] * hm[0] + o.dv[i] * hm[1]) * inv_z;
-            let v = (h0[1] + o.du[i] * hm[3] + o.dv[i] * hm[4]) * inv_z;
-            let (xi, yi) = (u as i32, v as i32);
-            fxs[i] = u - xi as f32;
-            fys[i] = v - yi as f32;
-            idx[i] = (yi * stride as i32 + xi).clamp(0, max_idx);
-        }
-        let mut p = [[0.0f32; MAX_WINDOW]; 4];
-        for i in 0..n {
-            let j = idx[i] as usize;
-            // SAFETY: 0 <= j <= len - stride - 2, so j + stride + 1 < len.
-            unsafe {
-                p[0][i] = *data.get_unchecked(j);
-                p[1][i] = *data.get_unchecked(j + 1);
-                p[2][i] = *data.get_unchecked(j + stride);
-                p[3][i] = *data.get_unchecked(j + stride + 1);
-            }
-        }
-        let mut vals = [0.0f32; MAX_WINDOW];
-        for i in 0..n {
-            let top = p[0][i] + fxs[i] * (p[1][i] - p[0][i]);
-            let bottom = p[2][i] + fxs[i] * (p[3][i] - p[2][i]);
-            vals[i] = top + fys[i] * (bottom - top);
-        }
-        let mut acc_s = [0.0f32; LANES];
-        let mut acc_ss = [0.0f32; LANES];
-        let mut acc_rs = [0.0f32; LANES];
-        for c in 0..n / LANES {
-            for l in 0..LANES {
-                let i = c * LANES + l;
-                let wv = win.weights[i] * vals[i];
-                acc_s[l] += wv;
-                acc_ss[l] += wv * vals[i];
-                acc_rs[l] += wv * win.values[i];
-            }
-        }
-        let sw_s: f32 = acc_s.iter().sum();
-        let sw_ss: f32 = acc_ss.iter().sum();
-        let sw_rs: f32 = acc_rs.iter().sum();
+        #[cfg(target_arch = "x86_64")]
+        let (sw_s, sw_ss, sw_rs) = if self.avx2 {
+            // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA; the window is inside the image.
+            unsafe { window_sums_avx2(src.image, self.offsets, win, &hm, &h0) }
+        } else {
+            window_sums(src.image, self.offsets, win, &hm, &h0)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let (sw_s, sw_ss, sw_rs) = window_sums(src.image, self.offsets, win, &hm, &h0);
         let var_s = sw_ss - sw_s * sw_s;
         if var_s < 1e-5 {
             return 2.0;
@@ -946,6 +903,161 @@ fn has_avx2() -> bool {
     }
 }
 
+/// The weighted sums `Σ w s`, `Σ w s²` and `Σ w r s` of the window's image in a source through the
+/// homography `hm` (row-major; `h0` is its product with the window's centre). The window must lie inside
+/// the image ([`Level::cost`] checks its corners).
+#[inline(always)]
+fn window_sums(
+    image: &Gray,
+    offsets: &WindowOffsets,
+    win: &Window,
+    hm: &[f32; 9],
+    h0: &[f32; 3],
+) -> (f32, f32, f32) {
+    let data = &image.data[..];
+    let stride = image.width;
+    let o = offsets;
+    // The bound lets the compiler drop the index checks, which is what lets the loops vectorise.
+    let n = o.len.min(MAX_WINDOW);
+    // Three passes over fixed-size arrays, each of which vectorises: the projections with their integer
+    // and fractional parts, the four reads of each sample, then the bilinear values and weighted sums.
+    let mut fxs = [0.0f32; MAX_WINDOW];
+    let mut fys = [0.0f32; MAX_WINDOW];
+    let mut idx = [0i32; MAX_WINDOW];
+    // Clamping keeps every read inside the image whatever the rounding (the corner test above already
+    // put the window inside), which is what makes the unchecked reads below sound.
+    let max_idx = (data.len() - stride - 2) as i32;
+    for i in 0..n {
+        let inv_z = 1.0 / (h0[2] + o.du[i] * hm[6] + o.dv[i] * hm[7]);
+        let u = (h0[0] + o.du[i] * hm[0] + o.dv[i] * hm[1]) * inv_z;
+        let v = (h0[1] + o.du[i] * hm[3] + o.dv[i] * hm[4]) * inv_z;
+        let (xi, yi) = (u as i32, v as i32);
+        fxs[i] = u - xi as f32;
+        fys[i] = v - yi as f32;
+        idx[i] = (yi * stride as i32 + xi).clamp(0, max_idx);
+    }
+    let mut p = [[0.0f32; MAX_WINDOW]; 4];
+    for i in 0..n {
+        let j = idx[i] as usize;
+        // SAFETY: 0 <= j <= len - stride - 2, so j + stride + 1 < len.
+        unsafe {
+            p[0][i] = *data.get_unchecked(j);
+            p[1][i] = *data.get_unchecked(j + 1);
+            p[2][i] = *data.get_unchecked(j + stride);
+            p[3][i] = *data.get_unchecked(j + stride + 1);
+        }
+    }
+    let mut vals = [0.0f32; MAX_WINDOW];
+    for i in 0..n {
+        let top = p[0][i] + fxs[i] * (p[1][i] - p[0][i]);
+        let bottom = p[2][i] + fxs[i] * (p[3][i] - p[2][i]);
+        vals[i] = top + fys[i] * (bottom - top);
+    }
+    let mut acc_s = [0.0f32; LANES];
+    let mut acc_ss = [0.0f32; LANES];
+    let mut acc_rs = [0.0f32; LANES];
+    for c in 0..n / LANES {
+        for l in 0..LANES {
+            let i = c * LANES + l;
+            let wv = win.weights[i] * vals[i];
+            acc_s[l] += wv;
+            acc_ss[l] += wv * vals[i];
+            acc_rs[l] += wv * win.values[i];
+        }
+    }
+    let sw_s: f32 = acc_s.iter().sum();
+    let sw_ss: f32 = acc_ss.iter().sum();
+    let sw_rs: f32 = acc_rs.iter().sum();
+    (sw_s, sw_ss, sw_rs)
+}
+
+/// [`window_sums`] with AVX2 gathers, eight samples at a time. The same operations in the same order
+/// (no fused multiply-adds), so the result is bit for bit the generic one's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn window_sums_avx2(
+    image: &Gray,
+    offsets: &WindowOffsets,
+    win: &Window,
+    hm: &[f32; 9],
+    h0: &[f32; 3],
+) -> (f32, f32, f32) {
+    // SAFETY: see the loop; the function's caller guarantees AVX2 and FMA.
+    unsafe {
+        use std::arch::x86_64::*;
+        let data = image.data.as_ptr();
+        let stride = image.width as i32;
+        let max_idx = _mm256_set1_epi32((image.data.len() - image.width - 2) as i32);
+        let zero_i = _mm256_setzero_si256();
+        let set = _mm256_set1_ps;
+        let (h00, h01, h02) = (set(hm[0]), set(hm[1]), set(h0[0]));
+        let (h10, h11, h12) = (set(hm[3]), set(hm[4]), set(h0[1]));
+        let (h20, h21, h22) = (set(hm[6]), set(hm[7]), set(h0[2]));
+        let one = set(1.0);
+        let stride_v = _mm256_set1_epi32(stride);
+        let mut acc_s = _mm256_setzero_ps();
+        let mut acc_ss = _mm256_setzero_ps();
+        let mut acc_rs = _mm256_setzero_ps();
+        let n = offsets.len.min(MAX_WINDOW);
+        let mut i = 0;
+        while i + LANES <= n {
+            // SAFETY (whole block): i + 8 <= n <= MAX_WINDOW keeps the loads inside the arrays; the gather
+            // indices are clamped to [0, len - stride - 2], so every read (+1, +stride, +stride+1) is inside
+            // the image.
+            let du = _mm256_loadu_ps(offsets.du.as_ptr().add(i));
+            let dv = _mm256_loadu_ps(offsets.dv.as_ptr().add(i));
+            let pz = _mm256_add_ps(
+                _mm256_add_ps(h22, _mm256_mul_ps(du, h20)),
+                _mm256_mul_ps(dv, h21),
+            );
+            let inv_z = _mm256_div_ps(one, pz);
+            let u = _mm256_mul_ps(
+                _mm256_add_ps(
+                    _mm256_add_ps(h02, _mm256_mul_ps(du, h00)),
+                    _mm256_mul_ps(dv, h01),
+                ),
+                inv_z,
+            );
+            let v = _mm256_mul_ps(
+                _mm256_add_ps(
+                    _mm256_add_ps(h12, _mm256_mul_ps(du, h10)),
+                    _mm256_mul_ps(dv, h11),
+                ),
+                inv_z,
+            );
+            let xi = _mm256_cvttps_epi32(u);
+            let yi = _mm256_cvttps_epi32(v);
+            let fx = _mm256_sub_ps(u, _mm256_cvtepi32_ps(xi));
+            let fy = _mm256_sub_ps(v, _mm256_cvtepi32_ps(yi));
+            let idx = _mm256_add_epi32(_mm256_mullo_epi32(yi, stride_v), xi);
+            let idx = _mm256_min_epi32(_mm256_max_epi32(idx, zero_i), max_idx);
+            let p00 = _mm256_i32gather_ps::<4>(data, idx);
+            let p01 = _mm256_i32gather_ps::<4>(data.add(1), idx);
+            let p10 = _mm256_i32gather_ps::<4>(data.add(image.width), idx);
+            let p11 = _mm256_i32gather_ps::<4>(data.add(image.width + 1), idx);
+            let top = _mm256_add_ps(p00, _mm256_mul_ps(fx, _mm256_sub_ps(p01, p00)));
+            let bottom = _mm256_add_ps(p10, _mm256_mul_ps(fx, _mm256_sub_ps(p11, p10)));
+            let val = _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bottom, top)));
+            let w = _mm256_loadu_ps(win.weights.as_ptr().add(i));
+            let r = _mm256_loadu_ps(win.values.as_ptr().add(i));
+            let wv = _mm256_mul_ps(w, val);
+            acc_s = _mm256_add_ps(acc_s, wv);
+            acc_ss = _mm256_add_ps(acc_ss, _mm256_mul_ps(wv, val));
+            acc_rs = _mm256_add_ps(acc_rs, _mm256_mul_ps(wv, r));
+            i += LANES;
+        }
+        let mut lanes = [[0.0f32; LANES]; 3];
+        _mm256_storeu_ps(lanes[0].as_mut_ptr(), acc_s);
+        _mm256_storeu_ps(lanes[1].as_mut_ptr(), acc_ss);
+        _mm256_storeu_ps(lanes[2].as_mut_ptr(), acc_rs);
+        (
+            lanes[0].iter().sum(),
+            lanes[1].iter().sum(),
+            lanes[2].iter().sum(),
+        )
+    }
+}
+
 fn new_state(width: usize, height: usize) -> [Vec<Hyp>; 2] {
     let n = width.div_ceil(2) * height;
     [vec![INVALID; n], vec![INVALID; n]]
@@ -1040,6 +1152,7 @@ impl<'a> StereoProblem<'a> {
             options,
             depth_range: self.depth_range,
             full_selection,
+            avx2: has_avx2(),
             seed,
         }
     }

@@ -33,6 +33,16 @@ pub enum PipelineError {
     EmptyGroundTruth { path: PathBuf },
     #[error("{}: no readable images (PNG, JPEG, PGM, PPM){details}", path.display())]
     NoImages { path: PathBuf, details: String },
+    /// The workspace has no sparse model to densify.
+    #[error("{}: no sparse model here (run `cairn reconstruct` first, or name another --model)", path.display())]
+    NoModel { path: PathBuf },
+    /// Multi-view stereo refused its input; `path` is the file or folder it concerns.
+    #[error("{}: {source}", path.display())]
+    Mvs {
+        path: PathBuf,
+        #[source]
+        source: cairn_mvs::MvsError,
+    },
     #[error(transparent)]
     Features(#[from] cairn_features::FeaturesError),
     #[error(transparent)]

@@ -40,6 +40,7 @@ pub mod course;
 pub mod database;
 #[cfg(feature = "demo")]
 pub mod demo;
+pub mod dense;
 mod error;
 pub mod evaluate;
 mod extract;
@@ -53,6 +54,7 @@ mod workspace;
 use std::path::Path;
 
 pub use database::Database;
+pub use dense::{DenseOptions, DenseOutput, DenseReport, dense};
 pub use error::PipelineError;
 pub use evaluate::{Align, Evaluation, evaluate_model, evaluate_reconstruction};
 pub use extract::{CameraOptions, ExtractReport, IMAGE_EXTENSIONS, extract_folder, list_images};

@@ -7,9 +7,11 @@
 
 mod chart;
 mod draw;
+mod maps;
 
 pub use chart::{Chart, Series};
 pub use draw::{Rgb, Segment, draw_disc, draw_line, draw_matches, draw_text, hstack, text_width};
+pub use maps::{depth_image, normal_image, turbo};
 
 use std::path::Path;
 

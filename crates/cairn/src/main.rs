@@ -2,6 +2,7 @@
 
 mod ba;
 mod demo;
+mod dense;
 mod evaluate;
 mod features;
 mod model;
@@ -50,6 +51,8 @@ enum Command {
     Match(features::MatchArgs),
     /// Photos to cameras and a sparse cloud: features, matching, verification, mapping.
     Reconstruct(reconstruct::ReconstructArgs),
+    /// Multi-view stereo on a reconstructed workspace: depth and normal maps, a fused dense cloud.
+    Dense(dense::DenseArgs),
     /// A model against ground-truth cameras: registered images, pose errors, relative-pose AUC.
     Evaluate(evaluate::EvaluateArgs),
     /// The course pipeline: calibrated images and precomputed matches to cameras and a sparse cloud.
@@ -70,6 +73,7 @@ fn main() {
         Command::Features(args) => features::run_features(args, quiet),
         Command::Match(args) => features::run_match(args, quiet),
         Command::Reconstruct(args) => reconstruct::run(args, quiet),
+        Command::Dense(args) => dense::run(args, quiet),
         Command::Evaluate(args) => evaluate::run(args),
         Command::Nerf { command } => nerf::run(command, quiet),
     };

@@ -63,9 +63,14 @@ pub struct ReconstructArgs {
     /// not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Seed of every random choice (verification's and the mapper's RANSAC).
+    /// Seed of every random choice (verification's and the mapper's RANSAC, PatchMatch's hypotheses).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Go on to multi-view stereo: depth and normal maps and a dense cloud in `dense/0` (as `cairn dense`).
+    #[arg(long)]
+    pub dense: bool,
+    #[command(flatten)]
+    pub dense_flags: crate::dense::DenseFlags,
 }
 
 impl ReconstructArgs {
@@ -109,6 +114,10 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> Result<()> {
             out.report.num_images,
             workspace.report().join("summary.json").display()
         );
+    }
+    if args.dense {
+        let options = args.dense_flags.options(args.threads, args.seed);
+        crate::dense::run_dense(&args.images, &workspace, &options, quiet)?;
     }
     Ok(())
 }
