@@ -128,7 +128,8 @@ pub struct PatchMatchOptions {
     pub sigma_color: f32,
     /// The bilateral weight's distance scale in pixels. Default 3.
     pub sigma_spatial: f32,
-    /// Pyramid levels are added until the longer side is at most this. Default 500.
+    /// Pyramid levels are added until the longer side is at most this. Default 320: the full view
+    /// selection runs there, on a sixteenth of the pixels of a 1280-pixel image.
     pub coarsest_max_size: usize,
     /// Iterations at the coarsest level. Default 6.
     pub coarsest_iterations: usize,
@@ -136,6 +137,9 @@ pub struct PatchMatchOptions {
     pub level_iterations: usize,
     /// Iterations of the geometric-consistency pass (at full size). Default 1.
     pub geometric_iterations: usize,
+    /// Each pixel weighs at most this many of the sources ACMH's selection chose (the best by weight);
+    /// finer levels and the geometric pass evaluate only those. Default 3.
+    pub max_views: usize,
     /// The weight of the forward-backward reprojection error in the geometric cost. Default 0.2.
     pub geom_consistency_weight: f32,
     /// The reprojection error is capped at this in the cost. Default 3 px.
@@ -156,10 +160,11 @@ impl Default for PatchMatchOptions {
             window_step: 2,
             sigma_color: 0.2,
             sigma_spatial: 3.0,
-            coarsest_max_size: 500,
+            coarsest_max_size: 320,
             coarsest_iterations: 6,
             level_iterations: 2,
             geometric_iterations: 1,
+            max_views: 3,
             geom_consistency_weight: 0.2,
             geom_consistency_max_px: 3.0,
             filter_min_consistent_views: 1,
@@ -193,6 +198,9 @@ impl PatchMatchOptions {
         }
         if self.coarsest_max_size < 16 {
             return bad("coarsest_max_size", "must be at least 16".into());
+        }
+        if self.max_views == 0 {
+            return bad("max_views", "must be at least 1".into());
         }
         if self.coarsest_iterations == 0 {
             return bad("coarsest_iterations", "must be at least 1".into());
@@ -228,27 +236,32 @@ impl PatchMatchOptions {
     /// The window's samples.
     fn window_offsets(&self) -> WindowOffsets {
         let r = self.window_radius as i64;
-        let step = self.window_step;
+        let mut samples: Vec<(i64, i64)> = Vec::new();
+        for dv in (-r..=r).step_by(self.window_step) {
+            for du in (-r..=r).step_by(self.window_step) {
+                samples.push((du, dv));
+            }
+        }
+        // Whole lanes of eight: the samples farthest from the centre (the corners, whose spatial weight is
+        // smallest) go first, so 6 × 6 = 36 becomes 32 and the kernel runs four lanes instead of five.
+        if samples.len() > LANES {
+            samples.sort_by_key(|&(du, dv)| du * du + dv * dv);
+            samples.truncate(samples.len() - samples.len() % LANES);
+            samples.sort_by_key(|&(du, dv)| (dv, du));
+        }
         let mut out = WindowOffsets {
             du: [0.0; MAX_WINDOW],
             dv: [0.0; MAX_WINDOW],
             spatial: [0.0; MAX_WINDOW],
-            count: 0,
-            len: 0,
+            count: samples.len(),
+            len: samples.len().div_ceil(LANES) * LANES,
         };
-        for dv in (-r..=r).step_by(step) {
-            for du in (-r..=r).step_by(step) {
-                let d2 = (du * du + dv * dv) as f32;
-                let i = out.count;
-                if i < MAX_WINDOW {
-                    out.du[i] = du as f32;
-                    out.dv[i] = dv as f32;
-                    out.spatial[i] = (-d2 / (2.0 * self.sigma_spatial * self.sigma_spatial)).exp();
-                }
-                out.count += 1;
-            }
+        for (i, &(du, dv)) in samples.iter().enumerate().take(MAX_WINDOW) {
+            let d2 = (du * du + dv * dv) as f32;
+            out.du[i] = du as f32;
+            out.dv[i] = dv as f32;
+            out.spatial[i] = (-d2 / (2.0 * self.sigma_spatial * self.sigma_spatial)).exp();
         }
-        out.len = out.count.div_ceil(LANES) * LANES;
         out
     }
 }
@@ -709,6 +722,22 @@ impl Level<'_> {
                 });
             if let Some(s) = best {
                 weights[s] = 1.0;
+            }
+        }
+        {
+            // The pixel keeps its best few sources (by weight) for the refinement and the finer levels:
+            // they carry most of the cost and little of the accuracy.
+            let max_views = self.options.max_views;
+            loop {
+                let chosen = weights.iter().take(n_src).filter(|&&w| w > 0.0).count();
+                if chosen <= max_views {
+                    break;
+                }
+                let weakest = (0..n_src)
+                    .filter(|&s| weights[s] > 0.0)
+                    .min_by(|&a, &b| weights[a].total_cmp(&weights[b]))
+                    .expect("more than max_views chosen");
+                weights[weakest] = 0.0;
             }
         }
         let mut views = 0u32;

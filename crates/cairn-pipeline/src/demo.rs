@@ -18,10 +18,12 @@ use cairn_testkit::{
 };
 use serde::Serialize;
 
+use crate::dense::{DenseReport, DenseWorkspace, MapKind};
 use crate::{
     CameraOptions, PipelineError, ReconstructOptions, ReconstructReport, Workspace, reconstruct,
     write_json, write_sparse_model,
 };
+use crate::{CloudScore, DenseOptions, dense, score_cloud};
 
 /// Mild, realistic distortion for each model, every extra parameter non-zero, so that the demo (and the
 /// pycolmap check that projects its points) exercises all of them.
@@ -53,6 +55,15 @@ pub struct PhotoDemoOptions {
     /// Seed of the scene, the cameras, the render and the reconstruction.
     pub seed: u64,
     pub threads: Option<usize>,
+    /// Go on to multi-view stereo with these options and score the dense cloud against the rendered
+    /// surface; `None` stops at the sparse model. Default: [`PhotoDemoOptions::DENSE_MAX_IMAGE_SIZE`].
+    pub dense: Option<DenseOptions>,
+}
+
+impl PhotoDemoOptions {
+    /// The demo's depth maps are at most this wide: 640 × 480 keeps the dense stage to about half a
+    /// minute on two cores.
+    pub const DENSE_MAX_IMAGE_SIZE: usize = 640;
 }
 
 impl Default for PhotoDemoOptions {
@@ -66,8 +77,28 @@ impl Default for PhotoDemoOptions {
             noise_std_8bit: 1.0,
             seed: 1,
             threads: None,
+            dense: Some(DenseOptions {
+                max_image_size: Self::DENSE_MAX_IMAGE_SIZE,
+                ..DenseOptions::default()
+            }),
         }
     }
+}
+
+/// The demo's dense cloud against the rendered surface.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoDenseReport {
+    pub report: DenseReport,
+    /// The scored region's extent (the diagonal of the true surface's bounding box there), scene units.
+    pub extent: f64,
+    /// At 0.2 % and 1 % of the extent.
+    pub scores: Vec<CloudScore>,
+    /// The geometric depth maps against the rendered depth where both have a value: the median relative
+    /// error and the share within 1 %.
+    pub median_depth_error: f64,
+    pub depth_within_1pct: f64,
+    /// Share of the true pixels (in the scored region) with a depth.
+    pub depth_completeness: f64,
 }
 
 /// The demo's promise: every photo registered, every rotation within this of the truth.
@@ -82,6 +113,8 @@ pub struct PhotoDemoReport {
     pub reconstruct: ReconstructReport,
     /// The largest model against the true cameras; `None` when fewer than two images were registered.
     pub comparison: Option<Comparison>,
+    /// The dense stage, when asked for and a model was built.
+    pub dense: Option<DemoDenseReport>,
     pub seconds: f64,
 }
 
@@ -150,15 +183,142 @@ pub fn photo_demo(
     };
     let out = reconstruct(&images, workspace, &reconstruct_options, progress)?;
     let comparison = out.models.first().and_then(|m| compare(m, &truth));
+    let dense_report = match (&options.dense, &comparison) {
+        (Some(dense_options), Some(c)) => {
+            let dense_options = DenseOptions {
+                threads: options.threads,
+                seed: options.seed,
+                ..dense_options.clone()
+            };
+            Some(score_dense(
+                &scene,
+                &views,
+                &images,
+                workspace,
+                &dense_options,
+                c,
+                progress,
+            )?)
+        }
+        _ => None,
+    };
     let report = PhotoDemoReport {
         num_images: views.len(),
         camera_model: options.camera_model.name(),
         render_seconds,
         reconstruct: out.report,
         comparison,
+        dense: dense_report,
         seconds: start.elapsed().as_secs_f64(),
     };
     write_json(&workspace.report().join("demo.json"), &report)?;
+    Ok(report)
+}
+
+/// The scored region: the ground inside this radius of the scene's centre and what stands on it (the
+/// ring of cameras looks at it from all sides; farther ground is seen by few photos and at grazing angles).
+const SCORED_RADIUS: f64 = 5.0;
+
+fn in_scored_region(p: &nalgebra::Vector3<f64>) -> bool {
+    p.x * p.x + p.y * p.y <= SCORED_RADIUS * SCORED_RADIUS
+}
+
+/// Runs [`dense`] on the demo's workspace and scores it: the fused cloud (mapped onto the truth by the
+/// cameras' Sim(3)) against the rendered surface, and each geometric depth map against the depth
+/// rendered from the true pose with the dense model's PINHOLE camera.
+fn score_dense(
+    scene: &RenderScene,
+    views: &[cairn_testkit::View],
+    images: &std::path::Path,
+    workspace: &Workspace,
+    options: &DenseOptions,
+    comparison: &Comparison,
+    progress: &dyn Progress,
+) -> Result<DemoDenseReport, PipelineError> {
+    let out = dense(images, workspace, options, progress)?;
+    let dense_dir = DenseWorkspace {
+        root: workspace.dense(options.model),
+    };
+    let sim = &comparison.truth_from_estimate;
+    let render = RenderOptions {
+        samples_per_axis: 1,
+        ..RenderOptions::default()
+    };
+    let mut truth_points: Vec<[f64; 3]> = Vec::new();
+    let mut errors: Vec<f64> = Vec::new();
+    let (mut within, mut true_pixels) = (0usize, 0usize);
+    for view in views {
+        let Some(image) = out.model.images().find(|i| i.name == view.name) else {
+            continue;
+        };
+        let camera = out
+            .model
+            .camera(image.camera_id())
+            .expect("a model's images have cameras");
+        let truth = scene.render(camera, &view.cam_from_world, &render)?;
+        let world_from_cam = view.cam_from_world.inverse();
+        let estimated = {
+            let path = dense_dir.depth_map(&view.name, MapKind::Geometric);
+            path.is_file()
+                .then(|| cairn_io::colmap::read_dense_map(&path))
+                .transpose()?
+        };
+        for row in 0..truth.height {
+            for col in 0..truth.width {
+                let t = truth.depth_at(col, row) as f64;
+                if t <= 0.0 {
+                    continue;
+                }
+                let pixel = nalgebra::Vector2::new(col as f64 + 0.5, row as f64 + 0.5);
+                let Some(xy) = camera.cam_from_img(&pixel) else {
+                    continue;
+                };
+                let point = world_from_cam.apply(&(nalgebra::Vector3::new(xy.x, xy.y, 1.0) * t));
+                if !in_scored_region(&point) {
+                    continue;
+                }
+                truth_points.push([point.x, point.y, point.z]);
+                true_pixels += 1;
+                if let Some(map) = &estimated {
+                    let d = map.data[row * truth.width + col] as f64 * sim.scale;
+                    if d > 0.0 {
+                        let e = (d - t).abs() / t;
+                        errors.push(e);
+                        within += usize::from(e <= 0.01);
+                    }
+                }
+            }
+        }
+    }
+    let cloud: Vec<[f64; 3]> = out
+        .cloud
+        .positions
+        .iter()
+        .map(|p| sim.apply(&nalgebra::Vector3::new(p[0], p[1], p[2])))
+        .filter(in_scored_region)
+        .map(|p| [p.x, p.y, p.z])
+        .collect();
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in &truth_points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let extent = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
+    let scores = [0.002, 0.01]
+        .iter()
+        .map(|f| score_cloud(&cloud, &truth_points, f * extent))
+        .collect();
+    errors.sort_unstable_by(f64::total_cmp);
+    let report = DemoDenseReport {
+        report: out.report,
+        extent,
+        scores,
+        median_depth_error: errors.get(errors.len() / 2).copied().unwrap_or(f64::NAN),
+        depth_within_1pct: within as f64 / true_pixels.max(1) as f64,
+        depth_completeness: errors.len() as f64 / true_pixels.max(1) as f64,
+    };
     Ok(report)
 }
 
@@ -291,7 +451,29 @@ impl std::fmt::Display for PhotoDemoReport {
                 self.seconds
             ),
             None => writeln!(f, "fewer than two photos registered: nothing to compare"),
+        }?;
+        if let Some(d) = &self.dense {
+            write!(f, "{}", d.report)?;
+            write!(f, "Dense cloud against the rendered surface:")?;
+            for s in &d.scores {
+                write!(
+                    f,
+                    " at {:.2} ({:.1} % of the extent) precision {:.1} %, recall {:.1} %, F1 {:.1} %;",
+                    s.tolerance,
+                    100.0 * s.tolerance / d.extent,
+                    100.0 * s.precision,
+                    100.0 * s.recall,
+                    100.0 * s.f1
+                )?;
+            }
+            writeln!(
+                f,
+                " depth maps: median relative error {:.3} %, {:.1} % of the true pixels within 1 %",
+                100.0 * d.median_depth_error,
+                100.0 * d.depth_within_1pct
+            )?;
         }
+        Ok(())
     }
 }
 

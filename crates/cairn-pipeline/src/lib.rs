@@ -36,6 +36,7 @@
 //! ```
 
 pub mod bal;
+pub mod cloud_score;
 pub mod course;
 pub mod database;
 #[cfg(feature = "demo")]
@@ -53,6 +54,7 @@ mod workspace;
 
 use std::path::Path;
 
+pub use cloud_score::{CloudScore, score_cloud};
 pub use database::Database;
 pub use dense::{DenseOptions, DenseOutput, DenseReport, dense};
 pub use error::PipelineError;

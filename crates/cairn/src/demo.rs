@@ -7,10 +7,10 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use cairn_core::CameraModel;
-use cairn_pipeline::Workspace;
 use cairn_pipeline::demo::{
     DEMO_MAX_ROTATION_ERROR_DEG, PhotoDemoOptions, demo_distortion, keypoint_demo, photo_demo,
 };
+use cairn_pipeline::{DenseOptions, Workspace};
 use cairn_testkit::{CameraLayout, SceneConfig};
 use clap::{Args, ValueEnum};
 
@@ -38,6 +38,12 @@ pub struct DemoArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Stop at the sparse model (no multi-view stereo, no dense cloud).
+    #[arg(long)]
+    no_dense: bool,
+    /// The dense stage's depth maps are at most this wide (the photos are undistorted and shrunk).
+    #[arg(long, default_value_t = PhotoDemoOptions::DENSE_MAX_IMAGE_SIZE)]
+    dense_max_image_size: usize,
     /// The keypoint-level demo: no photos, the mapper on a synthetic scene's noisy correspondences.
     #[arg(long)]
     keypoints: bool,
@@ -76,6 +82,10 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
         camera_model: args.camera_model,
         seed: args.seed,
         threads: args.threads,
+        dense: (!args.no_dense).then(|| DenseOptions {
+            max_image_size: args.dense_max_image_size,
+            ..DenseOptions::default()
+        }),
         ..PhotoDemoOptions::default()
     };
     println!(
@@ -91,6 +101,14 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
         workspace.sparse(0).display(),
         workspace.report().join("demo.json").display()
     );
+    if r.dense.is_some() {
+        println!(
+            "Dense: {} (the cloud), {} (depth and normal maps), {} (their pictures)",
+            workspace.dense(0).join("fused.ply").display(),
+            workspace.dense(0).join("stereo").display(),
+            workspace.report().join("depth").display()
+        );
+    }
     if !r.kept_its_promise() {
         bail!(
             "the demo expects every photo registered with rotation errors below {DEMO_MAX_ROTATION_ERROR_DEG}°"
