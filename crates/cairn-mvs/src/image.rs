@@ -70,6 +70,9 @@ impl Gray {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pyramid {
     pub levels: Vec<Gray>,
+    /// Per level and pixel, the 2 × 2 block a bilinear read needs, `[I(x, y), I(x+1, y), I(x, y+1),
+    /// I(x+1, y+1)]` (clamped at the edges): one 16-byte load instead of four scattered ones.
+    pub quads: Vec<Vec<[f32; 4]>>,
 }
 
 impl Pyramid {
@@ -80,8 +83,17 @@ impl Pyramid {
             let next = levels[levels.len() - 1].half();
             levels.push(next);
         }
-        Self { levels }
+        let quads = levels.iter().map(quads_of).collect();
+        Self { levels, quads }
     }
+}
+
+fn quads_of(g: &Gray) -> Vec<[f32; 4]> {
+    let (w, h) = (g.width, g.height);
+    let at = |x: usize, y: usize| g.data[y.min(h - 1) * w + x.min(w - 1)];
+    (0..h)
+        .flat_map(|y| (0..w).map(move |x| [at(x, y), at(x + 1, y), at(x, y + 1), at(x + 1, y + 1)]))
+        .collect()
 }
 
 /// Bilinear RGB at array coordinates, black outside.

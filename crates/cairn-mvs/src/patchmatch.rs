@@ -302,6 +302,8 @@ const INVALID: Hyp = Hyp {
 /// A source at one level: its image and the parts of the homography that do not depend on the plane.
 struct Source<'a> {
     image: &'a Gray,
+    /// The image's 2 × 2 blocks ([`Pyramid::quads`]).
+    quads: &'a [[f32; 4]],
     /// `K_s R K_r⁻¹`, row-major.
     a: [f32; 9],
     /// `K_s t`.
@@ -506,7 +508,7 @@ impl Level<'_> {
         #[cfg(target_arch = "x86_64")]
         let (sw_s, sw_ss, sw_rs) = if self.avx2 {
             // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA; the window is inside the image.
-            unsafe { window_sums_avx2(src.image, self.offsets, win, &hm, &h0) }
+            unsafe { window_sums_avx2(src.image, src.quads, self.offsets, win, &hm, &h0) }
         } else {
             window_sums(src.image, self.offsets, win, &hm, &h0)
         };
@@ -1000,12 +1002,14 @@ fn window_sums(
     (sw_s, sw_ss, sw_rs)
 }
 
-/// [`window_sums`] with AVX2 gathers, eight samples at a time. The same operations in the same order
-/// (no fused multiply-adds), so the result is bit for bit the generic one's.
+/// [`window_sums`] with AVX2, eight samples at a time: each sample's 2 × 2 block is one 16-byte load from
+/// `quads` ([`Pyramid::quads`]), transposed into four vectors. The same operations in the same order (no
+/// fused multiply-adds), so the result is bit for bit the generic one's.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn window_sums_avx2(
     image: &Gray,
+    quads: &[[f32; 4]],
     offsets: &WindowOffsets,
     win: &Window,
     hm: &[f32; 9],
@@ -1014,7 +1018,6 @@ unsafe fn window_sums_avx2(
     // SAFETY: see the loop; the function's caller guarantees AVX2 and FMA.
     unsafe {
         use std::arch::x86_64::*;
-        let data = image.data.as_ptr();
         let stride = image.width as i32;
         let max_idx = _mm256_set1_epi32((image.data.len() - image.width - 2) as i32);
         let zero_i = _mm256_setzero_si256();
@@ -1060,10 +1063,19 @@ unsafe fn window_sums_avx2(
             let fy = _mm256_sub_ps(v, _mm256_cvtepi32_ps(yi));
             let idx = _mm256_add_epi32(_mm256_mullo_epi32(yi, stride_v), xi);
             let idx = _mm256_min_epi32(_mm256_max_epi32(idx, zero_i), max_idx);
-            let p00 = _mm256_i32gather_ps::<4>(data, idx);
-            let p01 = _mm256_i32gather_ps::<4>(data.add(1), idx);
-            let p10 = _mm256_i32gather_ps::<4>(data.add(image.width), idx);
-            let p11 = _mm256_i32gather_ps::<4>(data.add(image.width + 1), idx);
+            let mut at = [0i32; LANES];
+            _mm256_storeu_si256(at.as_mut_ptr() as *mut __m256i, idx);
+            let quad = |k: usize| _mm_loadu_ps(quads.as_ptr().add(at[k] as usize) as *const f32);
+            let pair = |lo: usize| {
+                _mm256_insertf128_ps::<1>(_mm256_castps128_ps256(quad(lo)), quad(lo + 4))
+            };
+            let (a, b, c, d) = (pair(0), pair(1), pair(2), pair(3));
+            let (t0, t1) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
+            let (t2, t3) = (_mm256_unpacklo_ps(c, d), _mm256_unpackhi_ps(c, d));
+            let p00 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let p01 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let p10 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let p11 = _mm256_shuffle_ps::<0xEE>(t1, t3);
             let top = _mm256_add_ps(p00, _mm256_mul_ps(fx, _mm256_sub_ps(p01, p00)));
             let bottom = _mm256_add_ps(p10, _mm256_mul_ps(fx, _mm256_sub_ps(p11, p10)));
             let val = _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bottom, top)));
@@ -1163,6 +1175,7 @@ impl<'a> StereoProblem<'a> {
                 let b = k_src * t.cast::<f64>();
                 Source {
                     image: &src.pyramid.levels[level],
+                    quads: &src.pyramid.quads[level],
                     a: std::array::from_fn(|i| a[(i / 3, i % 3)] as f32),
                     b: [b.x as f32, b.y as f32, b.z as f32],
                 }
