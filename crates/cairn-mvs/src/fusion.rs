@@ -12,9 +12,26 @@ use serde::Serialize;
 use crate::image::bilinear_rgb;
 use crate::{Intrinsics, MvsError};
 
-/// Options of [`fuse`]; the defaults are the consistency bounds (COLMAP's are 2 px, 1 %, 10°).
+/// How pixels are gathered into points.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum FusionMethod {
+    /// Each point is one reference pixel and the one pixel of each of its source images that agrees with
+    /// it (Gipuma's `fusibile`, ACMM): many points, each from a few pixels.
+    Neighbors,
+    /// COLMAP's `stereo_fusion`: from each unused pixel, a depth-first walk through the overlapping
+    /// images (up to `max_traversal_depth` steps) gathers every pixel that agrees with the first one;
+    /// the point is their per-coordinate median. Fewer points, each from more pixels: what COLMAP's own
+    /// fusion makes of the same maps.
+    Traversal,
+}
+
+/// Options of [`fuse`]; the consistency bounds are COLMAP's (2 px, 1 %, 10°).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct FusionOptions {
+    /// Default [`FusionMethod::Neighbors`].
+    pub method: FusionMethod,
+    /// [`FusionMethod::Traversal`]: the longest walk from the first pixel. Default 100 (COLMAP's).
+    pub max_traversal_depth: usize,
     /// A point needs this many images (the reference included). Default 3.
     pub min_num_views: usize,
     /// Largest reprojection error back into the reference. Default 2 px.
@@ -28,6 +45,8 @@ pub struct FusionOptions {
 impl Default for FusionOptions {
     fn default() -> Self {
         Self {
+            method: FusionMethod::Neighbors,
+            max_traversal_depth: 100,
             min_num_views: 3,
             max_reproj_error_px: 2.0,
             max_depth_error: 0.01,
@@ -163,6 +182,9 @@ pub fn fuse(images: &[FusionImage], options: &FusionOptions) -> Result<FusedClou
         );
         prepared[image].r.transpose() * nc
     };
+    if options.method == FusionMethod::Traversal {
+        return Ok(fuse_traversal(images, &prepared, options, &normal_world));
+    }
     let mut cloud = FusedCloud::default();
     for (ref_idx, im) in images.iter().enumerate() {
         let p_ref = &prepared[ref_idx];
@@ -264,4 +286,116 @@ pub fn fuse(images: &[FusionImage], options: &FusionOptions) -> Result<FusedClou
         }
     }
     Ok(cloud)
+}
+
+/// [`FusionMethod::Traversal`] (see there), in image and pixel order. As in COLMAP, the pixels a walk
+/// visits are used up even when their point is rejected for too few views.
+fn fuse_traversal(
+    images: &[FusionImage],
+    prepared: &[Prepared],
+    options: &FusionOptions,
+    normal_world: &dyn Fn(usize, usize) -> Vector3<f64>,
+) -> FusedCloud {
+    let cos_max = options.max_normal_error_deg.to_radians().cos();
+    let mut used: Vec<Vec<bool>> = images
+        .iter()
+        .map(|im| vec![false; im.width * im.height])
+        .collect();
+    let mut cloud = FusedCloud::default();
+    let mut stack: Vec<(usize, usize, usize)> = Vec::new();
+    let mut members: Vec<(usize, usize)> = Vec::new();
+    let mut coords: [Vec<f64>; 3] = Default::default();
+    for (ref_idx, im) in images.iter().enumerate() {
+        for idx in 0..im.width * im.height {
+            if used[ref_idx][idx] || im.depth[idx] <= 0.0 {
+                continue;
+            }
+            let (x, y) = (idx % im.width, idx / im.width);
+            let ref_point = prepared[ref_idx].point(x, y, im.depth[idx] as f64);
+            let ref_normal = normal_world(ref_idx, idx);
+            members.clear();
+            stack.clear();
+            stack.push((ref_idx, idx, 0));
+            while let Some((j, q, step)) = stack.pop() {
+                let other = &images[j];
+                let d_j = other.depth[q] as f64;
+                if used[j][q] || d_j <= 0.0 {
+                    continue;
+                }
+                let (qx, qy) = (q % other.width, q / other.width);
+                if step > 0 {
+                    let Some((u, v, z)) = prepared[j].project(&ref_point) else {
+                        continue;
+                    };
+                    let reproj = ((u - qx as f64).powi(2) + (v - qy as f64).powi(2)).sqrt();
+                    if (z - d_j).abs() > options.max_depth_error * d_j
+                        || reproj > options.max_reproj_error_px
+                        || ref_normal.dot(&normal_world(j, q)) < cos_max
+                    {
+                        continue;
+                    }
+                }
+                used[j][q] = true;
+                members.push((j, q));
+                if step >= options.max_traversal_depth {
+                    continue;
+                }
+                let point = prepared[j].point(qx, qy, d_j);
+                for &k in other.neighbors {
+                    let Some((u, v, _)) = prepared[k].project(&point) else {
+                        continue;
+                    };
+                    let (u, v) = (u.round(), v.round());
+                    let next = &images[k];
+                    if u >= 0.0
+                        && v >= 0.0
+                        && (u as usize) < next.width
+                        && (v as usize) < next.height
+                    {
+                        let p = v as usize * next.width + u as usize;
+                        if !used[k][p] {
+                            stack.push((k, p, step + 1));
+                        }
+                    }
+                }
+            }
+            let mut seen: Vec<u32> = members.iter().map(|&(j, _)| j as u32).collect();
+            seen.sort_unstable();
+            seen.dedup();
+            if seen.len() < options.min_num_views {
+                continue;
+            }
+            for c in &mut coords {
+                c.clear();
+            }
+            let mut normal = Vector3::zeros();
+            let mut color = [0.0f64; 3];
+            for &(j, q) in &members {
+                let other = &images[j];
+                let p = prepared[j].point(q % other.width, q / other.width, other.depth[q] as f64);
+                for k in 0..3 {
+                    coords[k].push(p[k]);
+                    color[k] += other.rgb[3 * q + k] as f64;
+                }
+                normal += normal_world(j, q);
+            }
+            let median = |v: &mut Vec<f64>| {
+                v.sort_unstable_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let n = normal.normalize();
+            let count = members.len() as f64;
+            cloud.positions.push([
+                median(&mut coords[0]),
+                median(&mut coords[1]),
+                median(&mut coords[2]),
+            ]);
+            cloud.normals.push([n.x as f32, n.y as f32, n.z as f32]);
+            cloud
+                .colors
+                .push(color.map(|c| (c / count).round().clamp(0.0, 255.0) as u8));
+            cloud.visibility.push(seen);
+        }
+    }
+    cloud
 }

@@ -12,7 +12,7 @@ pub mod undistort;
 pub mod views;
 
 pub use error::MvsError;
-pub use fusion::{FusedCloud, FusionImage, FusionOptions, fuse};
+pub use fusion::{FusedCloud, FusionImage, FusionMethod, FusionOptions, fuse};
 pub use image::{Gray, Pyramid};
 pub use patchmatch::{DepthNormalMap, Intrinsics, PatchMatchOptions, StereoImage, StereoProblem};
 pub use undistort::{undistort_rgb, undistorted_camera};

@@ -3,10 +3,17 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
+use cairn_mvs::FusionMethod;
 use cairn_pipeline::{DenseOptions, Workspace, dense};
-use clap::Args;
+use clap::{Args, ValueEnum};
 
 use crate::progress::Bars;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Fusion {
+    Neighbors,
+    Colmap,
+}
 
 /// The options `dense` and `reconstruct --dense` share.
 #[derive(Args, Clone, Debug)]
@@ -21,6 +28,11 @@ pub struct DenseFlags {
     /// A fused point needs this many images that agree.
     #[arg(long, default_value_t = 3)]
     pub min_num_views: usize,
+    /// How pixels become points: `neighbors` (each reference pixel with the agreeing pixel of each source
+    /// image: a dense cloud) or `colmap` (COLMAP's stereo_fusion: a walk through the overlapping images,
+    /// the median of all agreeing pixels: fewer points).
+    #[arg(long, value_enum, default_value_t = Fusion::Neighbors)]
+    pub fusion: Fusion,
     /// Leave out the colour-mapped depth and normal PNGs in `report/`.
     #[arg(long)]
     pub no_figures: bool,
@@ -37,6 +49,10 @@ impl DenseFlags {
         };
         options.views.max_source_images = self.max_source_images;
         options.fusion.min_num_views = self.min_num_views;
+        options.fusion.method = match self.fusion {
+            Fusion::Neighbors => FusionMethod::Neighbors,
+            Fusion::Colmap => FusionMethod::Traversal,
+        };
         options
     }
 }
