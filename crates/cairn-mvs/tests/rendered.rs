@@ -3,8 +3,8 @@
 use std::time::Instant;
 
 use cairn_mvs::{
-    DepthNormalMap, FusionImage, FusionOptions, Gray, Intrinsics, PatchMatchOptions, Pyramid,
-    StereoImage, StereoProblem, fuse,
+    DepthNormalMap, FusionImage, FusionMethod, FusionOptions, Gray, Intrinsics, PatchMatchOptions,
+    Pyramid, StereoImage, StereoProblem, fuse,
 };
 use cairn_testkit::{RenderOptions, RenderScene, RenderedView, View, demo_views};
 
@@ -94,6 +94,20 @@ fn depth_errors(map: &DepthNormalMap, truth: &RenderedView) -> (f64, f64, f64) {
     )
 }
 
+/// A fused point's depth in image `i` against the rendered depth at its pixel.
+fn relative_depth_error(r: &Rendered, i: usize, p: &[f64; 3]) -> f64 {
+    let view = &r.views[i];
+    let cam = view
+        .cam_from_world
+        .apply(&nalgebra::Vector3::new(p[0], p[1], p[2]));
+    let px = view.camera.img_from_cam(&cam).unwrap();
+    let t = r.photos[i].depth_at(px.x as usize, px.y as usize) as f64;
+    if t <= 0.0 {
+        return 1.0;
+    }
+    (cam.z - t).abs() / t
+}
+
 #[test]
 fn depth_maps_of_a_rendered_scene_match_the_truth() {
     let n = 8;
@@ -162,4 +176,27 @@ fn depth_maps_of_a_rendered_scene_match_the_truth() {
     let cloud = fuse(&images, &FusionOptions::default()).unwrap();
     eprintln!("fused {} points", cloud.positions.len());
     assert!(cloud.positions.len() > 20_000);
+    // COLMAP's walk: fewer points, each from more pixels, all on the surface.
+    let walked = fuse(
+        &images,
+        &FusionOptions {
+            method: FusionMethod::Traversal,
+            ..FusionOptions::default()
+        },
+    )
+    .unwrap();
+    eprintln!("fused by traversal {} points", walked.positions.len());
+    assert!(walked.positions.len() > 5_000 && walked.positions.len() < cloud.positions.len());
+    for (cloud, name) in [(&cloud, "neighbors"), (&walked, "traversal")] {
+        let mut errors: Vec<f64> = cloud
+            .positions
+            .iter()
+            .zip(&cloud.visibility)
+            .map(|(p, vis)| relative_depth_error(&r, vis[0] as usize, p))
+            .collect();
+        errors.sort_unstable_by(f64::total_cmp);
+        let median = errors[errors.len() / 2];
+        eprintln!("{name}: median relative depth error of the points {median:.5}");
+        assert!(median < 0.002, "{name}: {median}");
+    }
 }
