@@ -135,6 +135,9 @@ pub struct PatchMatchOptions {
     pub coarsest_iterations: usize,
     /// Iterations at each finer level. Default 2.
     pub level_iterations: usize,
+    /// Iterations at full size (the photometric pass's last level). Default 2; 1 is about a fifth faster
+    /// for 2 % less of the surface within 1 % on the rendered scenes.
+    pub finest_iterations: usize,
     /// Iterations of the geometric-consistency pass (at full size). Default 1.
     pub geometric_iterations: usize,
     /// Each pixel weighs at most this many of the sources ACMH's selection chose (the best by weight);
@@ -163,6 +166,7 @@ impl Default for PatchMatchOptions {
             coarsest_max_size: 320,
             coarsest_iterations: 6,
             level_iterations: 2,
+            finest_iterations: 2,
             geometric_iterations: 1,
             max_views: 3,
             geom_consistency_weight: 0.2,
@@ -1247,7 +1251,12 @@ impl<'a> StereoProblem<'a> {
             }
             state = fine;
             lvl.recost(&mut state);
-            lvl.sweep(&mut state, options.level_iterations, level as u64);
+            let iterations = if level == 0 {
+                options.finest_iterations
+            } else {
+                options.level_iterations
+            };
+            lvl.sweep(&mut state, iterations, level as u64);
         }
         let lvl = self.level(0, options, &offsets, false, seed);
         Ok(to_map(&state, lvl.width, lvl.height, |_, _, h| {
