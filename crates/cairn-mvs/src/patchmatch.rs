@@ -926,8 +926,16 @@ impl Level<'_> {
     }
 }
 
+/// Tests set this to run the generic code on an AVX2 machine.
+#[cfg(test)]
+static FORCE_GENERIC: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// Whether the AVX2 kernels can run (run-time dispatch; the generic code runs everywhere else).
 fn has_avx2() -> bool {
+    #[cfg(test)]
+    if FORCE_GENERIC.load(std::sync::atomic::Ordering::Relaxed) {
+        return false;
+    }
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
@@ -1400,4 +1408,52 @@ fn to_map(
         }
     }
     map
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cairn_testkit::{RenderOptions, RenderScene, demo_views};
+
+    /// The AVX2 kernels and the generic code give the same bits, so a run does not depend on the CPU.
+    #[test]
+    fn avx2_and_generic_paths_agree_bit_for_bit() {
+        let scene = RenderScene::demo(5).unwrap();
+        let views = demo_views(12, 160, 120, 144.0, 5, None).unwrap();
+        let photos = scene
+            .render_views(&views[..3], &RenderOptions::default())
+            .unwrap();
+        let pyramids: Vec<Pyramid> = photos
+            .iter()
+            .map(|p| Pyramid::new(Gray::from_rgb(p.width, p.height, &p.rgb), 1))
+            .collect();
+        let image = |i: usize| StereoImage {
+            pyramid: &pyramids[i],
+            intrinsics: Intrinsics {
+                fx: views[i].camera.params[0],
+                fy: views[i].camera.params[1],
+                cx: views[i].camera.params[2],
+                cy: views[i].camera.params[3],
+            },
+            cam_from_world: views[i].cam_from_world,
+        };
+        let problem = StereoProblem {
+            reference: image(0),
+            sources: vec![image(1), image(2)],
+            depth_range: [4.0, 16.0],
+            sparse_depths: Vec::new(),
+        };
+        let options = PatchMatchOptions {
+            coarsest_iterations: 3,
+            ..PatchMatchOptions::default()
+        };
+        let fast = problem.photometric(&options, 3).unwrap();
+        FORCE_GENERIC.store(true, std::sync::atomic::Ordering::Relaxed);
+        let generic = problem.photometric(&options, 3).unwrap();
+        FORCE_GENERIC.store(false, std::sync::atomic::Ordering::Relaxed);
+        assert!(fast.coverage() > 0.5);
+        let bits = |m: &DepthNormalMap| m.depth.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast), bits(&generic));
+        assert_eq!(fast.normals, generic.normals);
+    }
 }
