@@ -118,8 +118,9 @@ mod tests {
         cloud.extend((0..100).map(|i| [i as f64, 5.0, 5.0]));
         let s = score_cloud(&cloud, &truth, 0.01);
         assert!((s.precision - 5000.0 / 5100.0).abs() < 1e-9, "{s:?}");
-        // Within 0.01 of the left half: the left half and the column just right of it.
-        assert!((s.recall - 0.51).abs() < 1e-9, "{s:?}");
+        // Within 0.01 of the lifted left half: the left half itself (0.005 away); the next column is
+        // sqrt(0.01² + 0.005²) away.
+        assert!((s.recall - 0.5).abs() < 1e-9, "{s:?}");
         let tight = score_cloud(&cloud, &truth, 0.004);
         assert_eq!(tight.precision, 0.0);
     }
