@@ -8,6 +8,7 @@
 //! - [`course`]: the course's match files (`matchingI.txt`) and `calibration.txt`.
 //! - [`nerf_data`]: posed images for radiance fields (Blender `transforms_*.json`, LLFF, COLMAP + images).
 //! - [`ply`]: PLY point clouds, binary little-endian and ASCII, with xyz, optional rgb and normals.
+//! - [`mesh`]: triangle meshes (vertex-coloured and textured) in memory.
 //!
 //! Readers validate everything they read and name the file and the line (text) or byte offset (binary)
 //! of what is wrong. Writers write to a temporary file beside the target and rename it into place, so a
@@ -19,6 +20,7 @@ pub mod colmap;
 pub mod course;
 mod error;
 pub mod ground_truth;
+pub mod mesh;
 pub mod nerf_data;
 mod numfmt;
 pub mod ply;
