@@ -1,15 +1,18 @@
-//! PLY point clouds (Turk 1994): `ascii` and `binary_little_endian` written, those and
-//! `binary_big_endian` read.
+//! PLY point clouds and triangle meshes (Turk 1994): `ascii` and `binary_little_endian` written, those
+//! and `binary_big_endian` read.
 //!
 //! The vertex element carries `x y z` (written as `float`, like COLMAP and most tools, or `double` when
 //! asked), optional normals `nx ny nz` (`float`) and colours `red green blue` (`uchar`). Readers accept any
 //! scalar type for these, ignore other properties and elements, and name the line (header, ASCII) or
-//! byte (binary) of what is wrong. Files open in MeshLab, CloudCompare and Open3D.
+//! byte (binary) of what is wrong. Meshes add a `face` element (a list of vertex indices per face;
+//! polygons are read as triangle fans). Files open in MeshLab, CloudCompare, Blender and Open3D.
 
 use std::io::Write;
 use std::path::Path;
 
 use cairn_scene::Reconstruction;
+
+use crate::mesh::TriangleMesh;
 
 use crate::{IoError, write_atomic};
 
@@ -70,26 +73,84 @@ impl Default for PlyOptions {
 
 /// Writes `cloud` to `path` atomically.
 pub fn write_ply(path: &Path, cloud: &PointCloud, options: PlyOptions) -> Result<(), IoError> {
+    write_elements(
+        path,
+        Vertices {
+            positions: &cloud.positions,
+            normals: cloud.normals.as_deref(),
+            colors: cloud.colors.as_deref(),
+        },
+        None,
+        options,
+    )
+}
+
+/// Writes `mesh` to `path` atomically: its vertices (with their normals and colours) and a `face` element
+/// (`property list uchar int vertex_indices`), as MeshLab, Blender, Open3D and COLMAP's meshers read it.
+pub fn write_mesh_ply(
+    path: &Path,
+    mesh: &TriangleMesh,
+    options: PlyOptions,
+) -> Result<(), IoError> {
     let invalid = |message: String| IoError::Invalid {
         path: path.to_path_buf(),
         message,
     };
-    let n = cloud.len();
-    if cloud.normals.as_ref().is_some_and(|v| v.len() != n)
-        || cloud.colors.as_ref().is_some_and(|v| v.len() != n)
-    {
+    mesh.check().map_err(invalid)?;
+    if mesh.positions.len() > i32::MAX as usize {
+        return Err(invalid(format!(
+            "{} vertices: more than a PLY int index holds",
+            mesh.positions.len()
+        )));
+    }
+    write_elements(
+        path,
+        Vertices {
+            positions: &mesh.positions,
+            normals: mesh.normals.as_deref(),
+            colors: mesh.colors.as_deref(),
+        },
+        Some(&mesh.faces),
+        options,
+    )
+}
+
+/// The vertex element's columns.
+#[derive(Clone, Copy)]
+struct Vertices<'a> {
+    positions: &'a [[f64; 3]],
+    normals: Option<&'a [[f32; 3]]>,
+    colors: Option<&'a [[u8; 3]]>,
+}
+
+fn write_elements(
+    path: &Path,
+    vertices: Vertices,
+    faces: Option<&[[u32; 3]]>,
+    options: PlyOptions,
+) -> Result<(), IoError> {
+    let invalid = |message: String| IoError::Invalid {
+        path: path.to_path_buf(),
+        message,
+    };
+    let Vertices {
+        positions,
+        normals,
+        colors,
+    } = vertices;
+    let n = positions.len();
+    if normals.is_some_and(|v| v.len() != n) || colors.is_some_and(|v| v.len() != n) {
         return Err(invalid(format!(
             "{n} positions but a different number of normals or colours"
         )));
     }
-    if let Some(i) = cloud
-        .positions
+    if let Some(i) = positions
         .iter()
         .position(|p| !p.iter().all(|v| v.is_finite()))
     {
         return Err(invalid(format!(
             "point {i} has a non-finite position {:?}",
-            cloud.positions[i]
+            positions[i]
         )));
     }
     let pos_type = if options.double_positions {
@@ -107,15 +168,19 @@ pub fn write_ply(path: &Path, cloud: &PointCloud, options: PlyOptions) -> Result
     for axis in ["x", "y", "z"] {
         header.push_str(&format!("property {pos_type} {axis}\n"));
     }
-    if cloud.normals.is_some() {
+    if normals.is_some() {
         for axis in ["nx", "ny", "nz"] {
             header.push_str(&format!("property float {axis}\n"));
         }
     }
-    if cloud.colors.is_some() {
+    if colors.is_some() {
         for c in ["red", "green", "blue"] {
             header.push_str(&format!("property uchar {c}\n"));
         }
+    }
+    if let Some(faces) = faces {
+        header.push_str(&format!("element face {}\n", faces.len()));
+        header.push_str("property list uchar int vertex_indices\n");
     }
     header.push_str("end_header\n");
 
@@ -123,7 +188,7 @@ pub fn write_ply(path: &Path, cloud: &PointCloud, options: PlyOptions) -> Result
         let io = |e| IoError::io(path, e);
         w.write_all(header.as_bytes()).map_err(io)?;
         for i in 0..n {
-            let p = cloud.positions[i];
+            let p = positions[i];
             match options.encoding {
                 PlyEncoding::Ascii => {
                     if options.double_positions {
@@ -131,11 +196,11 @@ pub fn write_ply(path: &Path, cloud: &PointCloud, options: PlyOptions) -> Result
                     } else {
                         write!(w, "{} {} {}", p[0] as f32, p[1] as f32, p[2] as f32).map_err(io)?;
                     }
-                    if let Some(nrm) = &cloud.normals {
+                    if let Some(nrm) = normals {
                         let q = nrm[i];
                         write!(w, " {} {} {}", q[0], q[1], q[2]).map_err(io)?;
                     }
-                    if let Some(col) = &cloud.colors {
+                    if let Some(col) = colors {
                         let c = col[i];
                         write!(w, " {} {} {}", c[0], c[1], c[2]).map_err(io)?;
                     }
@@ -149,13 +214,25 @@ pub fn write_ply(path: &Path, cloud: &PointCloud, options: PlyOptions) -> Result
                             w.write_all(&(v as f32).to_le_bytes()).map_err(io)?;
                         }
                     }
-                    if let Some(nrm) = &cloud.normals {
+                    if let Some(nrm) = normals {
                         for v in nrm[i] {
                             w.write_all(&v.to_le_bytes()).map_err(io)?;
                         }
                     }
-                    if let Some(col) = &cloud.colors {
+                    if let Some(col) = colors {
                         w.write_all(&col[i]).map_err(io)?;
+                    }
+                }
+            }
+        }
+        for f in faces.unwrap_or(&[]) {
+            match options.encoding {
+                PlyEncoding::Ascii => writeln!(w, "3 {} {} {}", f[0], f[1], f[2]).map_err(io)?,
+                PlyEncoding::BinaryLittleEndian => {
+                    w.write_all(&[3u8]).map_err(io)?;
+                    for v in f {
+                        // `check` bounded the indices by the vertex count, which a PLY `int` holds.
+                        w.write_all(&(*v as i32).to_le_bytes()).map_err(io)?;
                     }
                 }
             }
@@ -238,8 +315,15 @@ impl Scalar {
 
 #[derive(Clone, Debug)]
 enum Property {
-    Scalar { name: String, ty: Scalar },
-    List { count: Scalar, item: Scalar },
+    Scalar {
+        name: String,
+        ty: Scalar,
+    },
+    List {
+        name: String,
+        count: Scalar,
+        item: Scalar,
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -259,6 +343,31 @@ struct VertexLayout {
 
 /// Reads the vertex element of a PLY file.
 pub fn read_ply(path: &Path) -> Result<PointCloud, IoError> {
+    read_elements(path, false).map(|(cloud, _)| cloud)
+}
+
+/// Reads a PLY mesh: the vertex element and the `face` element (`vertex_indices` or `vertex_index`),
+/// polygons split into fans of triangles. A file without faces is an error.
+pub fn read_mesh_ply(path: &Path) -> Result<TriangleMesh, IoError> {
+    let (cloud, faces) = read_elements(path, true)?;
+    let faces = faces.ok_or_else(|| IoError::Text {
+        path: path.to_path_buf(),
+        line: 1,
+        message: "the header declares no face element: this is a point cloud, not a mesh".into(),
+    })?;
+    Ok(TriangleMesh {
+        positions: cloud.positions,
+        normals: cloud.normals,
+        colors: cloud.colors,
+        faces,
+    })
+}
+
+/// The vertex element and, when `want_faces`, the face element (checked against the vertex count).
+fn read_elements(
+    path: &Path,
+    want_faces: bool,
+) -> Result<(PointCloud, Option<Vec<[u32; 3]>>), IoError> {
     let data = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
     let text_err = |line: usize, message: String| IoError::Text {
         path: path.to_path_buf(),
@@ -328,8 +437,12 @@ pub fn read_ply(path: &Path) -> Result<PointCloud, IoError> {
                     let count = tok.next().and_then(Scalar::parse);
                     let item = tok.next().and_then(Scalar::parse);
                     match (count, item, tok.next()) {
-                        (Some(count), Some(item), Some(_)) if !count.is_float() => {
-                            Property::List { count, item }
+                        (Some(count), Some(item), Some(name)) if !count.is_float() => {
+                            Property::List {
+                                name: name.into(),
+                                count,
+                                item,
+                            }
                         }
                         _ => {
                             return Err(text_err(
@@ -377,10 +490,62 @@ pub fn read_ply(path: &Path) -> Result<PointCloud, IoError> {
         line: line_no,
         format,
     };
-    for el in &elements[..vertex_idx] {
-        body.skip_element(el)?;
+    if !want_faces {
+        for el in &elements[..vertex_idx] {
+            body.skip_element(el)?;
+        }
+        let cloud = body.read_vertices(&elements[vertex_idx], &layout)?;
+        return Ok((cloud, None));
     }
-    body.read_vertices(&elements[vertex_idx], &layout)
+    let mut cloud = None;
+    let mut faces = None;
+    for (k, el) in elements.iter().enumerate() {
+        if k == vertex_idx {
+            cloud = Some(body.read_vertices(el, &layout)?);
+        } else if el.name == "face" && faces.is_none() {
+            let list = face_list(el).map_err(|m| text_err(line_no, m))?;
+            faces = Some(body.read_faces(el, list)?);
+        } else {
+            body.skip_element(el)?;
+        }
+    }
+    let cloud = cloud.unwrap_or_default();
+    if let Some(faces) = &faces {
+        let n = cloud.len();
+        if let Some((i, f)) = faces
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.iter().any(|&v| v as usize >= n))
+        {
+            return Err(IoError::Invalid {
+                path: path.to_path_buf(),
+                message: format!("triangle {i} refers to vertex {f:?} of {n}"),
+            });
+        }
+    }
+    Ok((cloud, faces))
+}
+
+/// The index of the face element's vertex-index list.
+fn face_list(el: &Element) -> Result<usize, String> {
+    let lists: Vec<usize> = el
+        .properties
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| matches!(p, Property::List { .. }))
+        .map(|(k, _)| k)
+        .collect();
+    // Named `vertex_indices` (the PLY paper) or `vertex_index` (COLMAP, some scanners); a lone list is taken.
+    el.properties
+        .iter()
+        .position(|p| {
+            matches!(p, Property::List { name, .. } if name == "vertex_indices" || name == "vertex_index")
+        })
+        .or(match lists.as_slice() {
+            [k] => Some(*k),
+            _ => None,
+        })
+        .ok_or_else(|| "the face element has no vertex_indices list".into())
 }
 
 fn vertex_layout(el: &Element) -> Result<VertexLayout, String> {
@@ -489,7 +654,7 @@ impl Body<'_> {
                     Property::Scalar { ty, .. } => {
                         self.scalar(*ty, &el.name)?;
                     }
-                    Property::List { count, item } => {
+                    Property::List { count, item, .. } => {
                         let n = self.scalar(*count, &el.name)?;
                         let bytes = n as usize * item.size();
                         if n < 0.0 || self.pos + bytes > self.data.len() {
@@ -504,6 +669,111 @@ impl Body<'_> {
             }
         }
         Ok(())
+    }
+
+    /// The face element's polygons (the list at property `list`) as triangle fans.
+    fn read_faces(&mut self, el: &Element, list: usize) -> Result<Vec<[u32; 3]>, IoError> {
+        let n = el.count;
+        let remaining = self.data.len().saturating_sub(self.pos);
+        if self.format != Format::Ascii {
+            let record: usize = el
+                .properties
+                .iter()
+                .map(|p| match p {
+                    Property::Scalar { ty, .. } => ty.size(),
+                    Property::List { count, .. } => count.size(),
+                })
+                .sum();
+            if n.saturating_mul(record) > remaining {
+                return Err(self.byte_err(
+                    self.pos,
+                    format!("{n} faces of at least {record} bytes cannot fit in the {remaining} bytes that follow"),
+                ));
+            }
+        }
+        let mut triangles = Vec::with_capacity(n.min(remaining));
+        let mut polygon: Vec<f64> = Vec::new();
+        for i in 0..n {
+            polygon.clear();
+            let start = self.pos;
+            if self.format == Format::Ascii {
+                let line = self.next_line(&format!("face {i}"))?.to_string();
+                let mut tok = line.split_whitespace();
+                for (k, p) in el.properties.iter().enumerate() {
+                    let mut num = |what: &str| -> Result<f64, IoError> {
+                        let t = tok.next().ok_or_else(|| {
+                            self.line_err(format!("face {i}: the line ends before {what}"))
+                        })?;
+                        t.parse::<f64>().map_err(|_| {
+                            self.line_err(format!(
+                                "face {i}: {what}: expected a number, found {t:?}"
+                            ))
+                        })
+                    };
+                    match p {
+                        Property::Scalar { name, .. } => {
+                            num(name)?;
+                        }
+                        Property::List { .. } => {
+                            let c = num("a list count")?;
+                            for _ in 0..(c.max(0.0) as usize) {
+                                let v = num("a vertex index")?;
+                                if k == list {
+                                    polygon.push(v);
+                                }
+                            }
+                        }
+                    }
+                }
+            } else {
+                for (k, p) in el.properties.iter().enumerate() {
+                    match p {
+                        Property::Scalar { ty, name } => {
+                            self.scalar(*ty, &format!("face {i} {name}"))?;
+                        }
+                        Property::List { count, item, .. } => {
+                            let c = self.scalar(*count, &format!("face {i} list count"))?;
+                            let bytes = c.max(0.0) as usize * item.size();
+                            if self.pos + bytes > self.data.len() {
+                                return Err(self.byte_err(
+                                    self.pos,
+                                    format!("face {i}: a list of {c} items runs past the end"),
+                                ));
+                            }
+                            for _ in 0..c.max(0.0) as usize {
+                                let v = self.scalar(*item, "a vertex index")?;
+                                if k == list {
+                                    polygon.push(v);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let bad = |this: &Self, message: String| {
+                if this.format == Format::Ascii {
+                    this.line_err(message)
+                } else {
+                    this.byte_err(start, message)
+                }
+            };
+            if polygon.len() < 3 {
+                return Err(bad(
+                    self,
+                    format!("face {i} has {} vertices; a face needs 3", polygon.len()),
+                ));
+            }
+            if let Some(v) = polygon
+                .iter()
+                .find(|v| !(v.fract() == 0.0 && **v >= 0.0 && **v < u32::MAX as f64))
+            {
+                return Err(bad(self, format!("face {i}: {v} is not a vertex index")));
+            }
+            for k in 1..polygon.len() - 1 {
+                triangles.push([polygon[0] as u32, polygon[k] as u32, polygon[k + 1] as u32]);
+            }
+        }
+        Ok(triangles)
     }
 
     fn read_vertices(
@@ -574,7 +844,7 @@ impl Body<'_> {
                         Property::Scalar { ty, name } => {
                             values[k] = self.scalar(*ty, &format!("vertex {i} {name}"))?
                         }
-                        Property::List { count, item } => {
+                        Property::List { count, item, .. } => {
                             let c = self.scalar(*count, &format!("vertex {i} list count"))?;
                             let bytes = c.max(0.0) as usize * item.size();
                             if self.pos + bytes > self.data.len() {

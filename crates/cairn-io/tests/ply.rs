@@ -188,3 +188,100 @@ fn writes_colmaps_fused_ply_layout() {
     assert_eq!([f(3), f(4), f(5)], c.normals.as_ref().unwrap()[0]);
     assert_eq!(bytes[body + 24..body + 27], c.colors.as_ref().unwrap()[0]);
 }
+
+fn mesh() -> cairn_io::mesh::TriangleMesh {
+    let c = cloud(true, true);
+    let n = c.len() as u32;
+    cairn_io::mesh::TriangleMesh {
+        positions: c.positions,
+        normals: c.normals,
+        colors: c.colors,
+        faces: (0..n - 2).map(|i| [i, i + 1, (i + 2) % n]).collect(),
+    }
+}
+
+#[test]
+fn meshes_round_trip_in_both_encodings() {
+    use cairn_io::ply::{read_mesh_ply, write_mesh_ply};
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("m.ply");
+    for encoding in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian] {
+        let m = mesh();
+        write_mesh_ply(
+            &path,
+            &m,
+            PlyOptions {
+                encoding,
+                double_positions: false,
+            },
+        )
+        .unwrap();
+        assert_eq!(read_mesh_ply(&path).unwrap(), m, "{encoding:?}");
+        // A mesh file is still a cloud to the cloud reader.
+        assert_eq!(read_ply(&path).unwrap().len(), m.positions.len());
+    }
+}
+
+#[test]
+fn reads_polygons_and_colmaps_mesh_layout() {
+    use cairn_io::ply::read_mesh_ply;
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("q.ply");
+    // COLMAP's meshers name the list `vertex_index`; a quad becomes two triangles; the face element may
+    // carry other properties.
+    let text = "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty uchar flags\nproperty list uchar int vertex_index\nend_header\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n7 4 0 1 2 3\n";
+    std::fs::write(&path, text).unwrap();
+    let m = read_mesh_ply(&path).unwrap();
+    assert_eq!(m.faces, vec![[0, 1, 2], [0, 2, 3]]);
+    assert_eq!(m.positions.len(), 4);
+}
+
+#[test]
+fn bad_meshes_are_named() {
+    use cairn_io::ply::{read_mesh_ply, write_mesh_ply};
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("b.ply");
+    let head = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n";
+    let cases = [
+        (
+            format!("{head}end_header\n0 0 0\n1 0 0\n0 1 0\n"),
+            "no face element",
+        ),
+        (
+            format!(
+                "{head}element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 3\n"
+            ),
+            "refers to vertex",
+        ),
+        (
+            format!(
+                "{head}element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n"
+            ),
+            ":13: face 0 has 2 vertices",
+        ),
+        (
+            format!(
+                "{head}element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 -2\n"
+            ),
+            "-2 is not a vertex index",
+        ),
+    ];
+    for (text, expected) in cases {
+        std::fs::write(&path, &text).unwrap();
+        let message = read_mesh_ply(&path).unwrap_err().to_string();
+        assert!(message.contains(expected), "{message:?} lacks {expected:?}");
+    }
+    // A binary file that claims more faces than its bytes hold is refused before allocating.
+    let mut bytes = b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nelement face 4000000000\nproperty list uchar int vertex_indices\nend_header\n".to_vec();
+    bytes.extend_from_slice(&[3, 0, 0, 0, 0]);
+    std::fs::write(&path, &bytes).unwrap();
+    let message = read_mesh_ply(&path).unwrap_err().to_string();
+    assert!(message.contains("cannot fit"), "{message}");
+    // Writing a mesh whose faces point past its vertices is refused, and nothing is left behind.
+    let mut m = mesh();
+    m.faces.push([0, 1, 999]);
+    let out = tmp.path().join("w.ply");
+    assert!(write_mesh_ply(&out, &m, PlyOptions::default()).is_err());
+    assert!(!out.exists());
+}
