@@ -363,11 +363,13 @@ pub fn read_mesh_ply(path: &Path) -> Result<TriangleMesh, IoError> {
     })
 }
 
+type Triangles = Vec<[u32; 3]>;
+
 /// The vertex element and, when `want_faces`, the face element (checked against the vertex count).
 fn read_elements(
     path: &Path,
     want_faces: bool,
-) -> Result<(PointCloud, Option<Vec<[u32; 3]>>), IoError> {
+) -> Result<(PointCloud, Option<Triangles>), IoError> {
     let data = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
     let text_err = |line: usize, message: String| IoError::Text {
         path: path.to_path_buf(),
