@@ -126,6 +126,17 @@ impl AnyEngine {
         with_engine!(self, e => e.train_step_from(rays, pool))
     }
 
+    /// The density and colour rendering sees at world points ([`Engine::query`]).
+    pub fn query(&self, positions: &[[f32; 3]], dirs: &[[f32; 3]]) -> (Vec<f32>, Vec<[f32; 3]>) {
+        with_engine!(self, e => e.query(positions, dirs))
+    }
+
+    /// The half-size of the box `[-b, b]³` that holds the scene: the data's bound, else the hash field's.
+    pub fn scene_bound(&self) -> f32 {
+        let c = self.config();
+        c.scene_bound.unwrap_or(c.hash.bound)
+    }
+
     /// The image `camera` at `cam_from_world` sees: row-major RGB, `width × height × 3`.
     pub fn render_image(&mut self, camera: &Camera, cam_from_world: &Rigid3) -> Vec<f32> {
         let c = self.config();

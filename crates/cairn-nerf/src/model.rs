@@ -917,6 +917,69 @@ impl<F: Field> Engine<F> {
         }
     }
 
+    /// The density and colour that rendering sees at world points (`positions`, looked at along the unit
+    /// `dirs`): the fine field's, or the only field's; zero density where the occupancy grid (when there
+    /// is one) marks the space empty, since rendering skips it. Runs on rayon's threads.
+    pub fn query(&self, positions: &[[f32; 3]], dirs: &[[f32; 3]]) -> (Vec<f32>, Vec<[f32; 3]>) {
+        debug_assert_eq!(positions.len(), dirs.len());
+        let model = &self.model;
+        let (pc, pf) = model.split();
+        let (field, params) = if model.config.n_fine > 0 {
+            (&model.fine, pf)
+        } else {
+            (&model.coarse, pc)
+        };
+        // Not `self` in the tasks: the workers' buffers are not `Sync`.
+        let occupancy = self.occupancy.as_ref();
+        // Each parallel task owns its buffers (a workspace per task, reused over its field batches).
+        const BATCH: usize = 4096;
+        const TASK: usize = 16 * BATCH;
+        let n = positions.len();
+        let mut sigma = vec![0.0f32; n];
+        let mut rgb = vec![[0.0f32; 3]; n];
+        sigma
+            .par_chunks_mut(TASK)
+            .zip(rgb.par_chunks_mut(TASK))
+            .enumerate()
+            .for_each(|(ti, (s_task, c_task))| {
+                let mut ws = field.workspace(BATCH);
+                let mut pos = vec![0.0f32; 3 * BATCH];
+                let mut dir = vec![0.0f32; 3 * BATCH];
+                let mut col = vec![0.0f32; 3 * BATCH];
+                for (bi, (s_out, c_out)) in s_task
+                    .chunks_mut(BATCH)
+                    .zip(c_task.chunks_mut(BATCH))
+                    .enumerate()
+                {
+                    let lo = ti * TASK + bi * BATCH;
+                    let m = s_out.len();
+                    // The fields take column-major batches: all x, then all y, then all z.
+                    for k in 0..m {
+                        for a in 0..3 {
+                            pos[a * m + k] = positions[lo + k][a];
+                            dir[a * m + k] = dirs[lo + k][a];
+                        }
+                    }
+                    field.forward(
+                        params,
+                        &mut ws,
+                        &pos[..3 * m],
+                        &dir[..3 * m],
+                        m,
+                        s_out,
+                        &mut col[..3 * m],
+                    );
+                    for k in 0..m {
+                        c_out[k] = [col[k], col[m + k], col[2 * m + k]];
+                        if occupancy.is_some_and(|g| !g.occupied(positions[lo + k])) {
+                            s_out[k] = 0.0;
+                        }
+                    }
+                }
+            });
+        (sigma, rgb)
+    }
+
     /// Renders `rays` (deterministic samples); rays with `near >= far` get the background.
     pub fn render(&mut self, rays: &Rays) -> Vec<RayOutput> {
         let bg = self.model.config.background;
@@ -974,6 +1037,48 @@ pub fn psnr_from_mse(mse: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `query` batches points over tasks and field calls; every point must get what one call of the
+    /// rendering field gives for it alone, including the last partial batch.
+    #[test]
+    fn query_matches_the_field_point_by_point() {
+        let config = NerfConfig {
+            field: VanillaConfig {
+                width: 16,
+                pos_bands: 3,
+                dir_bands: 2,
+                ..VanillaConfig::default()
+            },
+            n_coarse: 8,
+            n_fine: 8,
+            seed: 5,
+            ..NerfConfig::default()
+        };
+        let engine = Engine::new(NerfModel::vanilla(config).unwrap());
+        let n = 16 * 4096 + 4096 + 7;
+        let positions: Vec<[f32; 3]> = (0..n)
+            .map(|i| {
+                let t = i as f32 * 1e-4;
+                [t.sin(), (2.0 * t).cos(), t.fract() - 0.5]
+            })
+            .collect();
+        let dirs = vec![[0.0, 0.0, 1.0]; n];
+        let (sigma, rgb) = engine.query(&positions, &dirs);
+        let model = &engine.model;
+        let (_, pf) = model.split();
+        let mut ws = model.fine.workspace(1);
+        for i in [0, 4095, 4096, 16 * 4096, n - 1] {
+            let (mut s, mut c) = ([0.0f32], [0.0f32; 3]);
+            let p = positions[i];
+            model
+                .fine
+                .forward(pf, &mut ws, &p, &[0.0, 0.0, 1.0], 1, &mut s, &mut c);
+            assert!((s[0] - sigma[i]).abs() <= 1e-4 * s[0].abs().max(1.0), "{i}");
+            for a in 0..3 {
+                assert!((c[a] - rgb[i][a]).abs() < 1e-4, "{i}");
+            }
+        }
+    }
 
     /// A shared field's fine pass reuses the coarse outputs, so its gradient must equal what a two-field
     /// model whose halves hold the same parameters gives summed over both halves, with the same colours.
