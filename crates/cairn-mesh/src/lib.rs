@@ -7,6 +7,8 @@
 //! [`mesh`]: cairn_io::mesh
 
 mod error;
+pub mod topology;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
 pub use error::MeshError;
+pub use topology::{Topology, topology};
