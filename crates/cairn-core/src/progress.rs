@@ -34,6 +34,10 @@ pub enum Stage {
     GeometricStereo,
     /// Fusing the depth maps into a cloud, one unit per image.
     Fusion,
+    /// Meshing the dense cloud (Poisson or Delaunay), or a radiance field's density.
+    Meshing,
+    /// Texturing a mesh from the photos.
+    Texturing,
 }
 
 impl Stage {
@@ -51,6 +55,8 @@ impl Stage {
             Stage::Stereo => "stereo",
             Stage::GeometricStereo => "geometric stereo",
             Stage::Fusion => "fusion",
+            Stage::Meshing => "meshing",
+            Stage::Texturing => "texturing",
         }
     }
 }

@@ -49,6 +49,42 @@ impl<'a> Grid<'a> {
         }
     }
 
+    /// The distance from `q` to the nearest point of the grid, or `cap` when none is nearer (rings of
+    /// cubes are searched outward until no nearer point can lie beyond them).
+    fn nearest(&self, q: &[f64; 3], cap: f64) -> f64 {
+        let c = q.map(|v| (v / self.cell).floor() as i64);
+        let mut best2 = cap * cap;
+        let max_ring = (cap / self.cell).ceil() as i64 + 1;
+        for ring in 0..=max_ring {
+            // Every point in ring `ring` is at least (ring - 1) cells away.
+            let reach = (ring - 1).max(0) as f64 * self.cell;
+            if reach * reach >= best2 {
+                break;
+            }
+            for dz in -ring..=ring {
+                for dy in -ring..=ring {
+                    for dx in -ring..=ring {
+                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
+                            continue;
+                        }
+                        let Some(&(a, b)) = self.cubes.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
+                        else {
+                            continue;
+                        };
+                        for &i in &self.order[a as usize..b as usize] {
+                            let p = &self.points[i as usize];
+                            let d2 = (p[0] - q[0]).powi(2)
+                                + (p[1] - q[1]).powi(2)
+                                + (p[2] - q[2]).powi(2);
+                            best2 = best2.min(d2);
+                        }
+                    }
+                }
+            }
+        }
+        best2.sqrt()
+    }
+
     /// Whether a point of the grid lies within `cell` of `q`.
     fn has_neighbor(&self, q: &[f64; 3]) -> bool {
         let c = q.map(|v| (v / self.cell).floor() as i64);
@@ -99,6 +135,70 @@ pub fn score_cloud(cloud: &[[f64; 3]], truth: &[[f64; 3]], tolerance: f64) -> Cl
     }
 }
 
+/// The mean nearest-neighbour distances between two point sets, both ways, each distance capped at
+/// `cap` (so that a few far outliers do not dominate), and their mean: the Chamfer distance.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ChamferDistance {
+    /// From each point of the first set (a mesh's samples: accuracy) to the second.
+    pub accuracy: f64,
+    /// From each point of the second set (the truth: completeness) to the first.
+    pub completeness: f64,
+    pub chamfer: f64,
+    pub cap: f64,
+}
+
+/// The Chamfer distance between `estimate` and `truth` (see [`ChamferDistance`]).
+pub fn chamfer_distance(estimate: &[[f64; 3]], truth: &[[f64; 3]], cap: f64) -> ChamferDistance {
+    use rayon::prelude::*;
+    let mean = |of: &[[f64; 3]], to: &[[f64; 3]]| {
+        if of.is_empty() {
+            return cap;
+        }
+        // Cubes of a tenth of the cap: few points per cube, few rings per query.
+        let grid = Grid::new(to, cap / 10.0);
+        of.par_iter().map(|p| grid.nearest(p, cap)).sum::<f64>() / of.len() as f64
+    };
+    let accuracy = mean(estimate, truth);
+    let completeness = mean(truth, estimate);
+    ChamferDistance {
+        accuracy,
+        completeness,
+        chamfer: 0.5 * (accuracy + completeness),
+        cap,
+    }
+}
+
+/// Points spread over a mesh's faces, about one per `spacing²` of area (at least one per face), at
+/// positions drawn from a hash of the face index (deterministic): how a mesh is compared with point
+/// samples of the true surface.
+pub fn sample_mesh(positions: &[[f64; 3]], faces: &[[u32; 3]], spacing: f64) -> Vec<[f64; 3]> {
+    let mut out = Vec::new();
+    let unit = |h: u64| (h >> 11) as f64 / (1u64 << 53) as f64;
+    for (fi, f) in faces.iter().enumerate() {
+        let [a, b, c] = f.map(|v| nalgebra::Vector3::from(positions[v as usize]));
+        let area = 0.5 * (b - a).cross(&(c - a)).norm();
+        let n = ((area / (spacing * spacing)).round() as usize).max(1);
+        for k in 0..n {
+            let mut h = (fi as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (k as u64);
+            h ^= h >> 33;
+            h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+            let u = unit(h);
+            h ^= h >> 29;
+            h = h.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+            let v = unit(h);
+            // Uniform over the triangle: fold the unit square's upper half back.
+            let (u, v) = if u + v > 1.0 {
+                (1.0 - u, 1.0 - v)
+            } else {
+                (u, v)
+            };
+            let p = a + (b - a) * u + (c - a) * v;
+            out.push([p.x, p.y, p.z]);
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -123,5 +223,46 @@ mod tests {
         assert!((s.recall - 0.5).abs() < 1e-9, "{s:?}");
         let tight = score_cloud(&cloud, &truth, 0.004);
         assert_eq!(tight.precision, 0.0);
+    }
+
+    #[test]
+    fn chamfer_of_a_lifted_half_plane() {
+        let truth: Vec<[f64; 3]> = (0..100)
+            .flat_map(|i| (0..100).map(move |j| [i as f64 * 0.01, j as f64 * 0.01, 0.0]))
+            .collect();
+        let lifted: Vec<[f64; 3]> = truth.iter().map(|p| [p[0], p[1], 0.003]).collect();
+        let d = chamfer_distance(&lifted, &truth, 0.05);
+        assert!(
+            (d.accuracy - 0.003).abs() < 1e-12 && (d.chamfer - 0.003).abs() < 1e-12,
+            "{d:?}"
+        );
+        // Half the truth is 0.3 to 1 away from the left half: capped at 0.05.
+        let half: Vec<[f64; 3]> = truth.iter().copied().filter(|p| p[0] < 0.495).collect();
+        let d = chamfer_distance(&half, &truth, 0.05);
+        assert_eq!(d.accuracy, 0.0);
+        assert!(
+            d.completeness > 0.4 * 0.05 && d.completeness < 0.5 * 0.05,
+            "{d:?}"
+        );
+    }
+
+    #[test]
+    fn mesh_samples_cover_the_faces_evenly() {
+        // A unit square of two triangles, sampled every 0.01: about 10 000 points, all on the square.
+        let positions = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ];
+        let samples = sample_mesh(&positions, &[[0, 1, 2], [0, 2, 3]], 0.01);
+        assert_eq!(samples.len(), 10_000);
+        assert!(
+            samples
+                .iter()
+                .all(|p| p[2] == 0.0 && (0.0..=1.0).contains(&p[0]))
+        );
+        let left = samples.iter().filter(|p| p[0] < 0.5).count();
+        assert!((left as f64 / 10_000.0 - 0.5).abs() < 0.03, "{left}");
     }
 }

@@ -43,6 +43,19 @@ pub enum PipelineError {
         #[source]
         source: cairn_mvs::MvsError,
     },
+    /// The dense workspace has no fused cloud to mesh.
+    #[error("{}: no dense cloud here (run `cairn dense` first)", path.display())]
+    NoDenseCloud { path: PathBuf },
+    /// The dense workspace has no mesh to texture.
+    #[error("{}: no mesh here (run `cairn mesh` first)", path.display())]
+    NoMesh { path: PathBuf },
+    /// Meshing or texturing refused its input; `path` is the file it came from.
+    #[error("{}: {source}", path.display())]
+    Mesh {
+        path: PathBuf,
+        #[source]
+        source: cairn_mesh::MeshError,
+    },
     #[error(transparent)]
     Features(#[from] cairn_features::FeaturesError),
     #[error(transparent)]

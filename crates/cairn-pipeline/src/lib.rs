@@ -54,7 +54,7 @@ mod workspace;
 
 use std::path::Path;
 
-pub use cloud_score::{CloudScore, score_cloud};
+pub use cloud_score::{ChamferDistance, CloudScore, chamfer_distance, sample_mesh, score_cloud};
 pub use database::Database;
 pub use dense::{DenseOptions, DenseOutput, DenseReport, dense};
 pub use error::PipelineError;
