@@ -21,6 +21,39 @@ impl TriangleMesh {
         self.faces.len()
     }
 
+    /// Area-weighted vertex normals from the faces (unit length; zero for a vertex in no face).
+    pub fn vertex_normals(&self) -> Vec<[f32; 3]> {
+        let mut sum = vec![[0.0f64; 3]; self.positions.len()];
+        for f in &self.faces {
+            let [a, b, c] = f.map(|v| self.positions[v as usize]);
+            let (u, w) = (
+                [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+                [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+            );
+            // The cross product's length is twice the area: summing it weights by area.
+            let n = [
+                u[1] * w[2] - u[2] * w[1],
+                u[2] * w[0] - u[0] * w[2],
+                u[0] * w[1] - u[1] * w[0],
+            ];
+            for &v in f {
+                for k in 0..3 {
+                    sum[v as usize][k] += n[k];
+                }
+            }
+        }
+        sum.iter()
+            .map(|n| {
+                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                if len > 0.0 {
+                    n.map(|v| (v / len) as f32)
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect()
+    }
+
     /// Why the mesh is not consistent (attribute lengths, face indices, finite positions), if it is not.
     pub fn check(&self) -> Result<(), String> {
         let n = self.positions.len();
@@ -104,6 +137,30 @@ impl TexturedMesh {
             return Err(format!("page {p} holds the wrong number of bytes"));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normals_of_a_square_point_up() {
+        let mesh = TriangleMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [5.0; 3],
+            ],
+            faces: vec![[0, 1, 2], [0, 2, 3]],
+            ..TriangleMesh::default()
+        };
+        let n = mesh.vertex_normals();
+        assert!(n[..4].iter().all(|n| *n == [0.0, 0.0, 1.0]), "{n:?}");
+        assert_eq!(n[4], [0.0; 3]);
+        assert!(mesh.check().is_ok());
     }
 }
 
