@@ -7,6 +7,10 @@
 //! [`mesh`]: cairn_io::mesh
 
 mod error;
+pub mod marching_cubes;
+pub mod poisson;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
 pub use error::MeshError;
+pub use marching_cubes::marching_cubes;
+pub use poisson::{PoissonOptions, PoissonReport, PoissonTimes, poisson};

@@ -1,0 +1,536 @@
+//! Screened Poisson surface reconstruction (Kazhdan & Hoppe 2013, "Screened Poisson Surface
+//! Reconstruction") of an oriented point cloud, the counterpart of COLMAP's `poisson_mesher` and Open3D's
+//! `create_from_point_cloud_poisson`.
+//!
+//! The design, chosen for speed:
+//! - **Grid.** The points' bounding cube (enlarged by [`PoissonOptions::scale`]) is divided into `2^d`
+//!   cells per axis at levels `d = base..=depth`; the indicator χ lives on the grid nodes with trilinear
+//!   (degree-1 B-spline) interpolation. The base level (`min(depth, 6)`) holds every node; each finer level
+//!   holds only a band of nodes within [`BAND_CELLS`] cells of a cell that contains a sample, plus a
+//!   border layer — an adaptive refinement near the samples, stored as x-runs per grid row.
+//! - **Normal field.** Each sample splats its unit normal, weighted by the area it stands for (the inverse
+//!   of the local sample density), trilinearly onto the nodes of its *splat level*: the finest level at
+//!   which its neighbourhood holds about `samples_per_node` samples per cell, as PoissonRecon adapts its
+//!   splatting depth. Finer levels see a sample's field interpolated from its splat level.
+//! - **Screening.** Every sample adds `β χ(p)²` at every level, `β = point_weight · (area per sample) / h²`
+//!   (PoissonRecon's `α · 2^d` scaling), pulling χ to 0 at the samples.
+//! - **Solve.** Cascadic: the base level is solved by Jacobi-preconditioned conjugate gradients to
+//!   [`PoissonOptions::base_iterations`]; each finer level starts from the coarser solution interpolated,
+//!   keeps it on its band's border (Dirichlet) and runs [`PoissonOptions::cg_iterations`] more steps.
+//! - **Surface.** Marching cubes over the finest band's cells at the iso-value = mean of χ at the samples,
+//!   one vertex per crossed grid edge (welded; edge-manifold; closed wherever the surface stays inside the
+//!   band, which it does for a closed, well-sampled input). Surface that Poisson would put further than the
+//!   band from every sample (hole fills) is not extracted.
+//! - **Trimming.** Each vertex carries a density value, `K + log₄ c`, where `c` is the kernel density of
+//!   samples at the vertex (trilinear splat of sample counts read back trilinearly) measured at level
+//!   `K = max(depth − 2, base)`: the octree depth at which a cell around the vertex would hold about one
+//!   sample (a cell at depth `k` holds `c · 4^(K−k)` samples of a surface). This is the "depth estimate"
+//!   that PoissonRecon writes as the vertex `value` and that COLMAP's `trim` is compared to. With
+//!   `trim > 0` every face with a vertex whose value is below `trim` is removed (PoissonRecon's
+//!   SurfaceTrimmer removes the same vertices but also clips faces along the contour and drops small
+//!   islands; this does neither).
+
+mod extract;
+mod grid;
+mod solve;
+
+use crate::marching_cubes::vertex_normals;
+use crate::{MeshError, TriangleMesh};
+use grid::{Level, row_key};
+use rayon::prelude::*;
+use solve::{NodeSamples, SampleStencil, System};
+use std::time::Instant;
+
+/// Cells of a sample's cell's neighbourhood (per side) that each band level holds.
+pub const BAND_CELLS: u32 = 2;
+
+/// The level that holds every node (or `depth`, if smaller).
+const BASE_DEPTH: u32 = 6;
+
+/// Options of [`poisson`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoissonOptions {
+    /// Octree depth: the finest grid has `2^depth` cells per axis over the bounding cube. Default 10,
+    /// in `1..=13` (each extra level multiplies time and memory by about 4).
+    pub depth: u32,
+    /// Screening weight α (PoissonRecon's `--pointWeight`); 0 gives the unscreened Poisson problem.
+    /// Default 4.
+    pub point_weight: f64,
+    /// Samples a cell should hold for a sample to splat its normal at that cell's level; larger values
+    /// smooth noisy clouds. Default 1.5, in `[1, 10⁶]`.
+    pub samples_per_node: f64,
+    /// Faces with a vertex whose density value (an octree depth estimate, see the module docs) is below
+    /// `trim` are removed; 0 keeps all. Default 10, COLMAP's `poisson_mesher` default.
+    pub trim: f64,
+    /// The bounding cube is the points' bounding box's largest side times `scale`. Default 1.1, as
+    /// PoissonRecon.
+    pub scale: f64,
+    /// Conjugate-gradient steps at each level above the base. Default 30.
+    pub cg_iterations: usize,
+    /// At most this many conjugate-gradient steps at the base level. Default 400.
+    pub base_iterations: usize,
+    /// A level's solve stops once `‖r‖ ≤ tolerance · ‖b‖`. Default 1e-5.
+    pub tolerance: f64,
+    /// Worker threads; 0 = all.
+    pub threads: usize,
+}
+
+impl Default for PoissonOptions {
+    fn default() -> Self {
+        Self {
+            depth: 10,
+            point_weight: 4.0,
+            samples_per_node: 1.5,
+            trim: 10.0,
+            scale: 1.1,
+            cg_iterations: 30,
+            base_iterations: 400,
+            tolerance: 1e-5,
+            threads: 0,
+        }
+    }
+}
+
+impl PoissonOptions {
+    pub fn validate(&self) -> Result<(), MeshError> {
+        let bad = |field: &'static str, message: &str| {
+            Err(MeshError::InvalidOption {
+                field,
+                message: message.to_string(),
+            })
+        };
+        if !(1..=13).contains(&self.depth) {
+            return bad("depth", "must be in 1..=13");
+        }
+        if !(self.point_weight.is_finite() && self.point_weight >= 0.0) {
+            return bad("point_weight", "must be finite and >= 0");
+        }
+        if !(self.samples_per_node.is_finite() && (1.0..=1e6).contains(&self.samples_per_node)) {
+            return bad("samples_per_node", "must be in [1, 1e6]");
+        }
+        if !(self.trim.is_finite() && self.trim >= 0.0) {
+            return bad("trim", "must be finite and >= 0");
+        }
+        if !(self.scale.is_finite() && self.scale >= 1.0 && self.scale <= 100.0) {
+            return bad("scale", "must be in [1, 100]");
+        }
+        if self.cg_iterations == 0 {
+            return bad("cg_iterations", "must be at least 1");
+        }
+        if self.base_iterations == 0 {
+            return bad("base_iterations", "must be at least 1");
+        }
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0 && self.tolerance < 1.0) {
+            return bad("tolerance", "must be in [0, 1)");
+        }
+        Ok(())
+    }
+}
+
+/// Seconds spent in each stage.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PoissonTimes {
+    /// Normalising and sorting the samples, building the levels' node sets.
+    pub octree_s: f64,
+    /// Sample density, splat levels, per-level stencils and normal fields.
+    pub setup_s: f64,
+    pub solve_s: f64,
+    pub extract_s: f64,
+    /// Trimming, compaction, normals and colours.
+    pub finish_s: f64,
+    pub total_s: f64,
+}
+
+/// What [`poisson`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PoissonReport {
+    /// Grid nodes over all levels.
+    pub octree_nodes: usize,
+    /// Nodes of the finest level.
+    pub finest_nodes: usize,
+    /// Conjugate-gradient steps over all levels.
+    pub solve_iterations: usize,
+    /// `‖b − A x‖ / ‖b‖` of the finest level after its solve.
+    pub residual: f64,
+    /// The indicator's iso-value (mean at the samples).
+    pub iso_value: f64,
+    /// Vertices and faces before trimming.
+    pub untrimmed_vertices: usize,
+    pub untrimmed_faces: usize,
+    /// Samples used (all those given).
+    pub samples: usize,
+    pub times_s: PoissonTimes,
+}
+
+/// Screened Poisson reconstruction of the surface through `positions` with outward `normals` (any
+/// length but zero; they are normalised), optionally carrying `colors` to the vertices.
+///
+/// Returns a welded mesh with per-vertex normals (area-weighted, outward), colours (a trilinear,
+/// weighted average of nearby samples' colours) when `colors` is given, and faces counter-clockwise seen
+/// from outside (the side the normals point to). See the module docs for the method and `trim`.
+pub fn poisson(
+    positions: &[[f64; 3]],
+    normals: &[[f32; 3]],
+    colors: Option<&[[u8; 3]]>,
+    options: &PoissonOptions,
+) -> Result<(TriangleMesh, PoissonReport), MeshError> {
+    options.validate()?;
+    if positions.len() != normals.len() {
+        return Err(MeshError::InvalidInput(format!(
+            "{} positions but {} normals",
+            positions.len(),
+            normals.len()
+        )));
+    }
+    if let Some(c) = colors
+        && c.len() != positions.len()
+    {
+        return Err(MeshError::InvalidInput(format!(
+            "{} positions but {} colours",
+            positions.len(),
+            c.len()
+        )));
+    }
+    if positions.len() < 4 {
+        return Err(MeshError::InvalidInput(format!(
+            "Poisson reconstruction needs at least 4 points, got {}",
+            positions.len()
+        )));
+    }
+    if let Some(i) = positions
+        .iter()
+        .position(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        return Err(MeshError::InvalidInput(format!(
+            "point {i} has a non-finite position"
+        )));
+    }
+    if let Some(i) = normals
+        .iter()
+        .position(|n| !n.iter().all(|v| v.is_finite()) || n.iter().all(|&v| v == 0.0))
+    {
+        return Err(MeshError::InvalidInput(format!(
+            "point {i} has a zero or non-finite normal"
+        )));
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(options.threads)
+        .build()
+        .map_err(|e| MeshError::InvalidInput(format!("cannot start threads: {e}")))?;
+    pool.install(|| reconstruct(positions, normals, colors, options))
+}
+
+fn reconstruct(
+    positions: &[[f64; 3]],
+    normals: &[[f32; 3]],
+    colors: Option<&[[u8; 3]]>,
+    options: &PoissonOptions,
+) -> Result<(TriangleMesh, PoissonReport), MeshError> {
+    let start = Instant::now();
+    let mut times = PoissonTimes::default();
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in positions {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+    if extent.is_nan() || extent <= 0.0 || !extent.is_finite() {
+        return Err(MeshError::InvalidInput(
+            "the points all lie at one position".to_string(),
+        ));
+    }
+    let size = extent * options.scale;
+    let origin: [f64; 3] = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]) - 0.5 * size);
+
+    let depth = options.depth;
+    let finest_res = 1u32 << depth;
+    // Samples in the unit cube, sorted by their finest cell in row order so that the per-level work walks
+    // the grid's memory in order.
+    let to_unit = |p: &[f64; 3]| [0, 1, 2].map(|a| ((p[a] - origin[a]) / size).clamp(0.0, 1.0));
+    let cell_of =
+        |u: &[f64; 3], res: u32| -> [u32; 3] { u.map(|v| ((v * res as f64) as u32).min(res - 1)) };
+    let mut order: Vec<(u64, u32, u32)> = positions
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let c = cell_of(&to_unit(p), finest_res);
+            (row_key(c[1], c[2]), c[0], i as u32)
+        })
+        .collect();
+    order.par_sort_unstable();
+    let points: Vec<[f64; 3]> = order
+        .par_iter()
+        .map(|o| to_unit(&positions[o.2 as usize]))
+        .collect();
+    let unit_normals: Vec<[f32; 3]> = order
+        .par_iter()
+        .map(|o| {
+            let n = normals[o.2 as usize];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            n.map(|v| v / len)
+        })
+        .collect();
+    let num_samples = points.len();
+
+    let base = depth.min(BASE_DEPTH);
+    let levels: Vec<Level> = (base..=depth)
+        .map(|d| {
+            if d == base {
+                Level::dense(d)
+            } else {
+                let res = 1u32 << d;
+                let mut cells: Vec<(u64, u32)> = points
+                    .par_iter()
+                    .map(|u| {
+                        let c = cell_of(u, res);
+                        (row_key(c[1], c[2]), c[0])
+                    })
+                    .collect();
+                cells.par_sort_unstable();
+                cells.dedup();
+                // Cell c has nodes c and c + 1; the band holds BAND_CELLS cells on each side plus a
+                // border layer of fixed nodes.
+                Level::band(d, cells, BAND_CELLS + 1, BAND_CELLS + 2)
+            }
+        })
+        .collect();
+    let level_at = |d: u32| &levels[(d - base) as usize];
+    times.octree_s = start.elapsed().as_secs_f64();
+
+    // Sample density at the kernel level K.
+    let t_setup = Instant::now();
+    let kernel_depth = depth.saturating_sub(2).max(base);
+    let kernel_level = level_at(kernel_depth);
+    let (kernel_density_nodes, sample_density) = {
+        let stencil = SampleStencil::new(kernel_level, &points);
+        let node_samples = NodeSamples::new(kernel_level.num_nodes, &stencil);
+        let ones = vec![1.0f32; num_samples];
+        let nodes = node_samples.gather(&ones, 1);
+        let at_samples = stencil.interpolate(&nodes);
+        (nodes, at_samples)
+    };
+    let log4 = |v: f64| v.max(1e-12).ln() / 4f64.ln();
+    let kernel_h = 1.0 / (1u64 << kernel_depth) as f64;
+    // Per sample: the area it stands for (unit-cube units) and its splat level.
+    let area: Vec<f64> = sample_density
+        .par_iter()
+        .map(|&c| kernel_h * kernel_h / (c as f64).max(1e-6))
+        .collect();
+    let splat_depth: Vec<u32> = sample_density
+        .par_iter()
+        .map(|&c| {
+            let d = kernel_depth as f64 + log4(c as f64 / options.samples_per_node);
+            (d.floor().max(base as f64) as u32).min(depth)
+        })
+        .collect();
+    times.setup_s += t_setup.elapsed().as_secs_f64();
+
+    let mut report = PoissonReport {
+        samples: num_samples,
+        octree_nodes: levels.iter().map(|l| l.num_nodes).sum(),
+        finest_nodes: level_at(depth).num_nodes,
+        ..Default::default()
+    };
+
+    // Coarse-to-fine.
+    let mut chi: Vec<f32> = Vec::new();
+    // The normal field of the samples whose splat level is coarser than the current level.
+    let mut frozen_field: Vec<f32> = Vec::new();
+    let mut density_nodes: Vec<f32> = Vec::new();
+    let mut color_nodes: Vec<f32> = Vec::new();
+    let mut finest_stencil: Option<SampleStencil> = None;
+    for d in base..=depth {
+        let t_level = Instant::now();
+        let level = level_at(d);
+        let h = 1.0 / (1u64 << d) as f64;
+        let stencil = SampleStencil::new(level, &points);
+        let node_samples = NodeSamples::new(level.num_nodes, &stencil);
+        // Per-sample normals times area / h³ (trilinear weights sum to 1, so the field integrates to the
+        // sample's area), split into those splatted here or finer and those splatted exactly here.
+        let mut here_or_finer = vec![0.0f32; num_samples * 3];
+        let mut exactly_here = vec![0.0f32; num_samples * 3];
+        here_or_finer
+            .par_chunks_mut(3)
+            .zip(exactly_here.par_chunks_mut(3))
+            .enumerate()
+            .for_each(|(i, (a, b))| {
+                if splat_depth[i] < d {
+                    return;
+                }
+                let s = (area[i] / (h * h * h)) as f32;
+                for k in 0..3 {
+                    a[k] = unit_normals[i][k] * s;
+                    if splat_depth[i] == d {
+                        b[k] = a[k];
+                    }
+                }
+            });
+        let direct = node_samples.gather(&here_or_finer, 3);
+        let direct_exact = node_samples.gather(&exactly_here, 3);
+        let (field, next_frozen) = if d == base {
+            (direct, direct_exact)
+        } else {
+            let coarse = level_at(d - 1);
+            let frozen = level.prolong_from(coarse, &frozen_field, 3);
+            let field: Vec<f32> = frozen.par_iter().zip(&direct).map(|(a, b)| a + b).collect();
+            let next: Vec<f32> = frozen
+                .par_iter()
+                .zip(&direct_exact)
+                .map(|(a, b)| a + b)
+                .collect();
+            (field, next)
+        };
+        frozen_field = next_frozen;
+        let beta: Vec<f32> = area
+            .par_iter()
+            .map(|&a| (options.point_weight * a / (h * h)) as f32)
+            .collect();
+        let mut x = if d == base {
+            vec![0.0f32; level.num_nodes]
+        } else {
+            level.prolong_from(level_at(d - 1), &chi, 1)
+        };
+        let system = System {
+            level,
+            stencil: &stencil,
+            node_samples: &node_samples,
+            beta: &beta,
+        };
+        let b = system.rhs(&field);
+        times.setup_s += t_level.elapsed().as_secs_f64();
+        let t_solve = Instant::now();
+        let iterations = if d == base {
+            options.base_iterations
+        } else {
+            options.cg_iterations
+        };
+        let result = system.solve(&b, &mut x, iterations, options.tolerance);
+        report.solve_iterations += result.iterations;
+        report.residual = result.relative_residual;
+        chi = x;
+        times.solve_s += t_solve.elapsed().as_secs_f64();
+
+        // Density and colours, from the kernel level down to the finest.
+        let t_fields = Instant::now();
+        if d == kernel_depth {
+            density_nodes = kernel_density_nodes.clone();
+        } else if d > kernel_depth {
+            density_nodes = level.prolong_from(level_at(d - 1), &density_nodes, 1);
+        }
+        if let (Some(c), true) = (colors, d >= kernel_depth) {
+            let rgbw: Vec<f32> = order
+                .par_iter()
+                .flat_map_iter(|o| {
+                    let [r, g, b] = c[o.2 as usize];
+                    [r as f32, g as f32, b as f32, 1.0]
+                })
+                .collect();
+            let here = node_samples.gather(&rgbw, 4);
+            color_nodes = if d == kernel_depth {
+                here
+            } else {
+                // Where no sample is near at this level, the coarser level's colour shows through.
+                let coarse = level.prolong_from(level_at(d - 1), &color_nodes, 4);
+                here.par_iter()
+                    .zip(&coarse)
+                    .map(|(a, b)| a + 0.01 * b)
+                    .collect()
+            };
+        }
+        if d == depth {
+            if colors.is_some() {
+                fill_empty_colors(level, &mut color_nodes);
+            }
+            finest_stencil = Some(stencil);
+        }
+        times.setup_s += t_fields.elapsed().as_secs_f64();
+    }
+
+    let t_extract = Instant::now();
+    let finest = level_at(depth);
+    let Some(stencil) = finest_stencil else {
+        return Err(MeshError::InvalidInput("no level was solved".to_string()));
+    };
+    let at_samples = stencil.interpolate(&chi);
+    let iso = at_samples.iter().map(|&v| v as f64).sum::<f64>() / num_samples as f64;
+    report.iso_value = iso;
+    let value_nodes: Vec<f32> = density_nodes
+        .par_iter()
+        .map(|&c| (kernel_depth as f64 + log4(c as f64)) as f32)
+        .collect();
+    let mut raw = extract::extract(
+        finest,
+        &extract::NodeFields {
+            chi: &chi,
+            iso: iso as f32,
+            value: &value_nodes,
+            color: colors.map(|_| color_nodes.as_slice()),
+        },
+    );
+    times.extract_s = t_extract.elapsed().as_secs_f64();
+
+    let t_finish = Instant::now();
+    raw.compact();
+    report.untrimmed_faces = raw.faces.len();
+    report.untrimmed_vertices = raw.positions.len();
+    if options.trim > 0.0 {
+        raw.trim(options.trim as f32);
+        raw.compact();
+    }
+    let world: Vec<[f64; 3]> = raw
+        .positions
+        .par_iter()
+        .map(|u| [0, 1, 2].map(|a| origin[a] + size * u[a]))
+        .collect();
+    let normals_out = vertex_normals(&world, &raw.faces);
+    let mesh = TriangleMesh {
+        positions: world,
+        normals: Some(normals_out),
+        colors: raw.colors,
+        faces: raw.faces,
+    };
+    times.finish_s = t_finish.elapsed().as_secs_f64();
+    times.total_s = start.elapsed().as_secs_f64();
+    report.times_s = times;
+    Ok((mesh, report))
+}
+
+/// Gives nodes that no sample reached the mean colour of their neighbours (two sweeps), so that a
+/// vertex between such nodes still gets a nearby sample's colour.
+fn fill_empty_colors(level: &Level, rgbw: &mut [f32]) {
+    for _ in 0..2 {
+        let filled: Vec<[f32; 4]> = (0..level.num_nodes)
+            .into_par_iter()
+            .map(|n| {
+                let own = [0, 1, 2, 3].map(|k| rgbw[n * 4 + k]);
+                if own[3] > 0.0 {
+                    return own;
+                }
+                let mut acc = [0.0f32; 4];
+                for &m in &level.neighbors[n] {
+                    if m == grid::NONE {
+                        continue;
+                    }
+                    let m = m as usize;
+                    let w = rgbw[m * 4 + 3];
+                    if w > 0.0 {
+                        // Normalised so each neighbour counts once, however many samples it saw.
+                        for k in 0..4 {
+                            acc[k] += rgbw[m * 4 + k] / w;
+                        }
+                    }
+                }
+                acc
+            })
+            .collect();
+        for (dst, src) in rgbw.chunks_mut(4).zip(filled) {
+            dst.copy_from_slice(&src);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
