@@ -7,8 +7,12 @@
 //! [`mesh`]: cairn_io::mesh
 
 mod error;
+pub mod marching_cubes;
+pub mod poisson;
 pub mod topology;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
 pub use error::MeshError;
+pub use marching_cubes::marching_cubes;
+pub use poisson::{PoissonOptions, PoissonReport, PoissonTimes, poisson};
 pub use topology::{Topology, topology};
