@@ -6,7 +6,10 @@
 //!
 //! [`mesh`]: cairn_io::mesh
 
+pub mod delaunay;
 mod error;
+pub mod maxflow;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
+pub use delaunay::{DelaunayOptions, DelaunayReport, DelaunayTimes, delaunay_mesh};
 pub use error::MeshError;

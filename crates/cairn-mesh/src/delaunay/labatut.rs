@@ -1,0 +1,350 @@
+//! The visibility graph on the tetrahedra and its minimum cut (Labatut, Pons & Keriven 2009, with the
+//! distance-decayed facet weights of COLMAP's `delaunay_mesher`).
+//!
+//! Every tetrahedron is a node; the source is "outside" (free space) and the sink "inside" (matter).
+//! For each point and each camera that saw it, with `alpha` the point's visibility weight:
+//! * the cell containing the camera gets `alpha` from the source (the camera is in free space);
+//! * every facet the segment camera → point crosses gets `alpha · (1 − exp(−d² / 2σ²))` on its arc in
+//!   the direction of the ray, `d` being the distance from the crossing to the point: cutting there would
+//!   put matter in front of a seen point, and the decay lets the surface pass within ~σ of a noisy point;
+//! * the cell just behind the point (along the ray) gets `alpha` to the sink.
+//!
+//! Each facet also gets, in both directions, Labatut's surface-quality term `λ · (1 − min(cos φ, cos ψ))`,
+//! where φ and ψ are the angles between the facet's plane and the circumspheres of its two tetrahedra
+//! (`cos = |distance of the circumcentre to the plane| / circumradius`). Facets of a well-sampled
+//! surface have both circumcentres far off their plane (cos ≈ 1), so they are cheap to cut; facets
+//! across the matter are expensive.
+//!
+//! Rays are walked in parallel; their weights are summed as fixed-point integers, so that the sums
+//! (and the cut) do not depend on the order in which threads add them.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use rayon::prelude::*;
+
+use super::tetrahedralize::{FACE_VERTICES, NO_TET, Tetrahedralization};
+use crate::maxflow::Graph;
+
+/// Fixed-point scale of the summed weights (a ray adds at most 1 to one arc).
+const FIXED_POINT_SCALE: f64 = (1u64 << 24) as f64;
+
+#[inline]
+fn sub(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// The parameters of the graph's weights.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct GraphWeights {
+    pub visibility_sigma: f64,
+    pub distance_sigma: f64,
+    pub quality_regularization: f64,
+}
+
+pub(crate) struct CutResult {
+    /// Per tetrahedron slot: true when it is inside (sink side).
+    pub inside: Vec<bool>,
+    pub rays: usize,
+    pub flow: f64,
+    pub visibility_s: f64,
+    pub cut_s: f64,
+}
+
+/// Walks the segment `origin` → `target` from `start` (a tetrahedron containing `origin`), calling
+/// `crossed(t, i, s)` for each face `i` of `t` it leaves through at parameter `s`. Stops in the first
+/// tetrahedron that has `stop_vertex` as a vertex (the segment ends there: the star of a vertex is
+/// star-shaped from it) or whose exit lies beyond the target. Floating point: near-degenerate
+/// crossings may pick a neighbouring facet, which only shifts a weight; the walk always ends.
+fn walk_segment(
+    tri: &Tetrahedralization,
+    start: u32,
+    origin: &[f64; 3],
+    target: &[f64; 3],
+    stop_vertex: u32,
+    mut crossed: impl FnMut(u32, usize, f64),
+) -> u32 {
+    let direction = sub(target, origin);
+    let mut t = start;
+    let mut entry = 4usize;
+    let max_steps = 4 * tri.tets.len() + 16;
+    for _ in 0..max_steps {
+        let v = tri.tets[t as usize];
+        if stop_vertex != NO_VERTEX && v.contains(&stop_vertex) {
+            return t;
+        }
+        let mut best_face = 4usize;
+        let mut best_s = f64::INFINITY;
+        for (i, face) in FACE_VERTICES.iter().enumerate() {
+            if i == entry {
+                continue;
+            }
+            let a = &tri.points[v[face[0]] as usize];
+            let b = &tri.points[v[face[1]] as usize];
+            let c = &tri.points[v[face[2]] as usize];
+            // Outward normal (not normalised): the ray leaves through this face when moving along it.
+            let normal = cross(&sub(b, a), &sub(c, a));
+            let along = dot(&normal, &direction);
+            if along > 0.0 {
+                let s = dot(&normal, &sub(a, origin)) / along;
+                if s < best_s {
+                    best_s = s;
+                    best_face = i;
+                }
+            }
+        }
+        if best_face == 4 || best_s >= 1.0 {
+            return t;
+        }
+        let next = tri.neighbors[t as usize][best_face];
+        if next == NO_TET {
+            return t;
+        }
+        crossed(t, best_face, best_s.max(0.0));
+        entry = tri.mirror_face(t, best_face);
+        t = next;
+    }
+    t
+}
+
+fn circumsphere(tri: &Tetrahedralization, t: usize) -> ([f64; 3], f64) {
+    let v = tri.tets[t];
+    let p0 = &tri.points[v[0] as usize];
+    let a = sub(&tri.points[v[1] as usize], p0);
+    let b = sub(&tri.points[v[2] as usize], p0);
+    let c = sub(&tri.points[v[3] as usize], p0);
+    let bc = cross(&b, &c);
+    let ca = cross(&c, &a);
+    let ab = cross(&a, &b);
+    let det = 2.0 * dot(&a, &bc);
+    let (aa, bb, cc) = (dot(&a, &a), dot(&b, &b), dot(&c, &c));
+    let offset = [
+        (aa * bc[0] + bb * ca[0] + cc * ab[0]) / det,
+        (aa * bc[1] + bb * ca[1] + cc * ab[1]) / det,
+        (aa * bc[2] + bb * ca[2] + cc * ab[2]) / det,
+    ];
+    let radius = dot(&offset, &offset).sqrt();
+    (
+        [p0[0] + offset[0], p0[1] + offset[1], p0[2] + offset[2]],
+        radius,
+    )
+}
+
+/// cos of the angle between face `i` of `t`'s plane and `t`'s circumsphere.
+fn facet_sphere_cos(tri: &Tetrahedralization, t: usize, i: usize, sphere: &([f64; 3], f64)) -> f64 {
+    let v = tri.tets[t];
+    let f = FACE_VERTICES[i];
+    let a = &tri.points[v[f[0]] as usize];
+    let normal = cross(
+        &sub(&tri.points[v[f[1]] as usize], a),
+        &sub(&tri.points[v[f[2]] as usize], a),
+    );
+    let norm = dot(&normal, &normal).sqrt();
+    // Signed: positive when the circumcentre is on the tetrahedron's side of the face (the normal
+    // points away from it), so that obtuse tetrahedra make the facet more expensive.
+    let cos = -dot(&normal, &sub(&sphere.0, a)) / (norm * sphere.1);
+    if cos.is_finite() {
+        cos.clamp(-1.0, 1.0)
+    } else {
+        0.5
+    }
+}
+
+/// The rays to cast: every input point (kept or merged into a neighbour by thinning) with the cameras
+/// that saw it, as COLMAP does, so that merging points does not weaken the evidence.
+pub(crate) struct Rays<'a> {
+    pub positions: &'a [[f64; 3]],
+    /// Per point, the vertex at exactly its position, or `NO_VERTEX` for a point merged into another.
+    pub vertex: &'a [u32],
+    pub visibility: &'a [Vec<u32>],
+    pub camera_centers: &'a [[f64; 3]],
+}
+
+pub(crate) const NO_VERTEX: u32 = u32::MAX;
+
+/// Builds the graph, cuts it and returns which tetrahedra are inside.
+pub(crate) fn label_cells(
+    tri: &Tetrahedralization,
+    rays: &Rays<'_>,
+    weights: GraphWeights,
+) -> CutResult {
+    let started = std::time::Instant::now();
+    let num_tets = tri.tets.len();
+    let start_tet = (0..num_tets as u32)
+        .find(|&t| tri.is_live(t as usize))
+        .unwrap_or(0);
+    let mut random_state = 0x9E37_79B9_7F4A_7C15u64;
+    let camera_cells: Vec<u32> = rays
+        .camera_centers
+        .iter()
+        .map(|c| {
+            tri.locate(c, start_tet, &mut random_state)
+                .unwrap_or(NO_TET)
+        })
+        .collect();
+
+    let source: Vec<AtomicU64> = (0..num_tets).map(|_| AtomicU64::new(0)).collect();
+    let sink: Vec<AtomicU64> = (0..num_tets).map(|_| AtomicU64::new(0)).collect();
+    let facet: Vec<AtomicU64> = (0..4 * num_tets).map(|_| AtomicU64::new(0)).collect();
+    let two_sigma_sq = 2.0 * weights.distance_sigma * weights.distance_sigma;
+    let two_vis_sigma_sq = 2.0 * weights.visibility_sigma * weights.visibility_sigma;
+    let (ray_count, alpha_sum_fixed): (usize, u64) = (0..rays.positions.len())
+        .into_par_iter()
+        .map(|point_index| {
+            let cameras = &rays.visibility[point_index];
+            if cameras.is_empty() {
+                return (0, 0);
+            }
+            let n = cameras.len() as f64;
+            let alpha = 1.0 - (-n * n / two_vis_sigma_sq).exp();
+            let alpha_fixed = (alpha * FIXED_POINT_SCALE) as u64;
+            let point = &rays.positions[point_index];
+            let vertex = rays.vertex[point_index];
+            let mut count = 0;
+            for &camera in cameras {
+                let Some(&camera_cell) = camera_cells.get(camera as usize) else {
+                    continue;
+                };
+                if camera_cell == NO_TET {
+                    continue;
+                }
+                let origin = &rays.camera_centers[camera as usize];
+                let direction = sub(point, origin);
+                let length = dot(&direction, &direction).sqrt();
+                if length <= 0.0 {
+                    continue;
+                }
+                count += 1;
+                source[camera_cell as usize].fetch_add(alpha_fixed, Ordering::Relaxed);
+                let last = walk_segment(tri, camera_cell, origin, point, vertex, |t, i, s| {
+                    let d = (1.0 - s) * length;
+                    let w = alpha * (1.0 - (-d * d / two_sigma_sq).exp());
+                    facet[4 * t as usize + i]
+                        .fetch_add((w * FIXED_POINT_SCALE) as u64, Ordering::Relaxed);
+                });
+                // The cell just behind the point: located exactly from where the walk stopped.
+                let step = (1e-3 * weights.distance_sigma).max(1e-9 * length) / length;
+                let behind = [
+                    point[0] + step * direction[0],
+                    point[1] + step * direction[1],
+                    point[2] + step * direction[2],
+                ];
+                let mut state = (point_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    ^ u64::from(camera).wrapping_mul(0xBF58_476D_1CE4_E5B9)
+                    | 1;
+                if let Some(cell) = tri.locate(&behind, last, &mut state) {
+                    sink[cell as usize].fetch_add(alpha_fixed, Ordering::Relaxed);
+                }
+            }
+            (count, alpha_fixed * count as u64)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let visibility_s = started.elapsed().as_secs_f64();
+
+    let started = std::time::Instant::now();
+    // The quality term is relative to the visibility evidence of an average vertex, so that the
+    // balance does not depend on how many images saw each point.
+    let vertices = tri.first_bounding_vertex.max(1) as f64;
+    let quality_scale =
+        weights.quality_regularization * alpha_sum_fixed as f64 / FIXED_POINT_SCALE / vertices;
+    let spheres: Vec<([f64; 3], f64)> = (0..num_tets)
+        .into_par_iter()
+        .map(|t| {
+            if tri.is_live(t) {
+                circumsphere(tri, t)
+            } else {
+                ([0.0; 3], 0.0)
+            }
+        })
+        .collect();
+    // Per tetrahedron, its faces toward higher-numbered neighbours, as (i, capacity out, capacity in).
+    let edges: Vec<[(u32, f64, f64); 4]> = (0..num_tets)
+        .into_par_iter()
+        .map(|t| {
+            let mut out = [(NO_TET, 0.0, 0.0); 4];
+            if !tri.is_live(t) {
+                return out;
+            }
+            for (i, slot) in out.iter_mut().enumerate() {
+                let n = tri.neighbors[t][i];
+                if n == NO_TET || (n as usize) < t {
+                    continue;
+                }
+                let k = tri.mirror_face(t as u32, i);
+                let cos_t = facet_sphere_cos(tri, t, i, &spheres[t]);
+                let cos_n = facet_sphere_cos(tri, n as usize, k, &spheres[n as usize]);
+                let quality = quality_scale * (1.0 - cos_t.min(cos_n));
+                let forward = facet[4 * t + i].load(Ordering::Relaxed) as f64 / FIXED_POINT_SCALE;
+                let backward =
+                    facet[4 * n as usize + k].load(Ordering::Relaxed) as f64 / FIXED_POINT_SCALE;
+                *slot = (n, forward + quality, backward + quality);
+            }
+            out
+        })
+        .collect();
+    let mut graph = Graph::with_capacity(num_tets, 2 * num_tets);
+    graph.add_nodes(num_tets);
+    for t in 0..num_tets {
+        let s = source[t].load(Ordering::Relaxed);
+        let k = sink[t].load(Ordering::Relaxed);
+        if s != 0 || k != 0 {
+            graph.add_terminal_capacities(
+                t,
+                s as f64 / FIXED_POINT_SCALE,
+                k as f64 / FIXED_POINT_SCALE,
+            );
+        }
+        for &(n, forward, backward) in &edges[t] {
+            if n != NO_TET {
+                graph.add_edge(t, n as usize, forward, backward);
+            }
+        }
+    }
+    drop(edges);
+    let flow = graph.max_flow();
+    let inside = (0..num_tets)
+        .map(|t| tri.is_live(t) && !graph.is_source_side(t))
+        .collect();
+    CutResult {
+        inside,
+        rays: ray_count,
+        flow,
+        visibility_s,
+        cut_s: started.elapsed().as_secs_f64(),
+    }
+}
+
+/// The facets between inside and outside cells, counter-clockwise seen from the outside cell, without
+/// those that touch a bounding vertex.
+pub(crate) fn surface_facets(tri: &Tetrahedralization, inside: &[bool]) -> Vec<[u32; 3]> {
+    (0..tri.tets.len())
+        .into_par_iter()
+        .filter(|&t| inside[t])
+        .flat_map_iter(|t| {
+            let v = tri.tets[t];
+            (0..4).filter_map(move |i| {
+                let n = tri.neighbors[t][i];
+                if n == NO_TET || inside[n as usize] {
+                    return None;
+                }
+                let f = FACE_VERTICES[i];
+                let face = [v[f[0]], v[f[1]], v[f[2]]];
+                if face.iter().any(|&x| tri.is_bounding_vertex(x)) {
+                    return None;
+                }
+                Some(face)
+            })
+        })
+        .collect()
+}
