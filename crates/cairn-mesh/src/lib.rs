@@ -6,12 +6,15 @@
 //!
 //! [`mesh`]: cairn_io::mesh
 
+pub mod delaunay;
 mod error;
 pub mod marching_cubes;
+pub mod maxflow;
 pub mod poisson;
 pub mod topology;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
+pub use delaunay::{DelaunayOptions, DelaunayReport, DelaunayTimes, delaunay_mesh};
 pub use error::MeshError;
 pub use marching_cubes::marching_cubes;
 pub use poisson::{PoissonOptions, PoissonReport, PoissonTimes, poisson};
