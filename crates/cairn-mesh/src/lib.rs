@@ -7,6 +7,11 @@
 //! [`mesh`]: cairn_io::mesh
 
 mod error;
+pub mod render;
+pub mod texture;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
 pub use error::MeshError;
+pub use texture::{
+    DataTerm, TextureOptions, TextureReport, TextureTimes, TextureView, texture_mesh,
+};

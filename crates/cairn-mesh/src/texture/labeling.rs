@@ -1,0 +1,191 @@
+//! The view labelling: an MRF over the face adjacency graph, data costs from [`super::views`] plus a
+//! Potts cost per edge between different labels, minimised by loopy belief propagation (min-sum) over
+//! each face's candidate views only (Waechter et al. use the same sparse label sets).
+
+use rayon::prelude::*;
+
+use super::TextureOptions;
+use super::views::Candidates;
+
+/// The label of a face that no view sees.
+pub(crate) const NO_LABEL: u16 = u16::MAX;
+/// No neighbour across this edge (a border, or a non-manifold edge's third face).
+pub(crate) const NO_FACE: u32 = u32::MAX;
+
+/// Per face, the neighbour across each edge `(f[k], f[k + 1])`, or [`NO_FACE`]. A non-manifold edge links
+/// only the first two faces (in face order) that share it.
+pub(crate) fn face_adjacency(faces: &[[u32; 3]]) -> Vec<[u32; 3]> {
+    let mut edges: Vec<(u64, u32)> = faces
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(fi, f)| {
+            (0..3).map(move |k| {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                let key = ((a.min(b) as u64) << 32) | a.max(b) as u64;
+                (key, (fi as u32) * 3 + k as u32)
+            })
+        })
+        .collect();
+    edges.par_sort_unstable();
+    let mut adjacency = vec![[NO_FACE; 3]; faces.len()];
+    let mut i = 0;
+    while i < edges.len() {
+        let mut j = i + 1;
+        while j < edges.len() && edges[j].0 == edges[i].0 {
+            j += 1;
+        }
+        if j - i >= 2 {
+            let (fa, ka) = ((edges[i].1 / 3) as usize, (edges[i].1 % 3) as usize);
+            let (fb, kb) = ((edges[i + 1].1 / 3) as usize, (edges[i + 1].1 % 3) as usize);
+            if fa != fb {
+                adjacency[fa][ka] = fb as u32;
+                adjacency[fb][kb] = fa as u32;
+            }
+        }
+        i = j;
+    }
+    adjacency
+}
+
+/// The view of every face ([`NO_LABEL`] where it has no candidate).
+pub(crate) fn label_faces(
+    cand: &Candidates,
+    adjacency: &[[u32; 3]],
+    options: &TextureOptions,
+) -> Vec<u16> {
+    let num_faces = adjacency.len();
+    let potts = options.smoothness as f32;
+    let len = |f: usize| cand.offsets[f + 1] as usize - cand.offsets[f] as usize;
+    // Which slot of face `i` looks back at face `j`.
+    let back_slot = |i: usize, j: u32| adjacency[i].iter().position(|&x| x == j).unwrap_or(0);
+
+    let initial: Vec<u16> = (0..num_faces)
+        .into_par_iter()
+        .map(|f| argmin_label(cand, f, |_| 0.0))
+        .collect();
+    if potts == 0.0 || options.labeling_iterations == 0 {
+        return initial;
+    }
+    let energy = |labels: &[u16]| -> f64 {
+        (0..num_faces)
+            .into_par_iter()
+            .map(|f| {
+                let l = labels[f];
+                if l == NO_LABEL {
+                    return 0.0;
+                }
+                let r = cand.range(f);
+                let data = cand.views[r.clone()]
+                    .iter()
+                    .position(|&v| v == l)
+                    .map_or(0.0, |k| cand.cost[r.start + k] as f64);
+                let cuts = adjacency[f]
+                    .iter()
+                    .filter(|&&g| g != NO_FACE && (g as usize) > f)
+                    .filter(|&&g| labels[g as usize] != l)
+                    .count();
+                data + potts as f64 * cuts as f64
+            })
+            .sum()
+    };
+
+    // Incoming messages of face j, slot k, over j's candidates: `msg[3 off(j) + k len(j) ..][.. len(j)]`.
+    let total = 3 * cand.views.len();
+    let mut old = vec![0f32; total];
+    let mut new = vec![0f32; total];
+    let mut best_labels = initial;
+    let mut best_energy = energy(&best_labels);
+    for _ in 0..options.labeling_iterations {
+        {
+            let mut chunks: Vec<&mut [f32]> = Vec::with_capacity(num_faces);
+            let mut rest: &mut [f32] = &mut new;
+            for f in 0..num_faces {
+                let (head, tail) = rest.split_at_mut(3 * len(f));
+                chunks.push(head);
+                rest = tail;
+            }
+            let old = &old;
+            chunks.into_par_iter().enumerate().for_each(|(j, out)| {
+                let lj = len(j);
+                if lj == 0 {
+                    return;
+                }
+                let rj = cand.range(j);
+                for k in 0..3 {
+                    let dst = &mut out[k * lj..(k + 1) * lj];
+                    let i = adjacency[j][k];
+                    if i == NO_FACE || len(i as usize) == 0 {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let i = i as usize;
+                    let li = len(i);
+                    let ri = cand.range(i);
+                    let skip = back_slot(i, j as u32);
+                    let base_i = 3 * ri.start;
+                    // h_i(l) = D_i(l) + the messages into i from its other neighbours; the message into j
+                    // is min(h_i(l_j), min h_i + potts) over j's labels.
+                    let h = |a: usize| -> f32 {
+                        let mut v = cand.cost[ri.start + a];
+                        for kk in 0..3 {
+                            if kk != skip {
+                                v += old[base_i + kk * li + a];
+                            }
+                        }
+                        v
+                    };
+                    let mut min_h = f32::INFINITY;
+                    for a in 0..li {
+                        min_h = min_h.min(h(a));
+                    }
+                    let cap = min_h + potts;
+                    let mut min_m = f32::INFINITY;
+                    for (b, d) in dst.iter_mut().enumerate() {
+                        let view = cand.views[rj.start + b];
+                        let m = match cand.views[ri.clone()].iter().position(|&v| v == view) {
+                            Some(a) => h(a).min(cap),
+                            None => cap,
+                        };
+                        *d = m;
+                        min_m = min_m.min(m);
+                    }
+                    for d in dst.iter_mut() {
+                        *d -= min_m;
+                    }
+                }
+            });
+        }
+        std::mem::swap(&mut old, &mut new);
+        let labels: Vec<u16> = (0..num_faces)
+            .into_par_iter()
+            .map(|f| {
+                let base = 3 * cand.offsets[f] as usize;
+                let l = len(f);
+                argmin_label(cand, f, |a| {
+                    old[base + a] + old[base + l + a] + old[base + 2 * l + a]
+                })
+            })
+            .collect();
+        let e = energy(&labels);
+        if e < best_energy {
+            best_energy = e;
+            best_labels = labels;
+        }
+    }
+    best_labels
+}
+
+/// The candidate of face `f` with the least data cost plus `extra(candidate index)`; ties to the lower view.
+fn argmin_label(cand: &Candidates, f: usize, extra: impl Fn(usize) -> f32) -> u16 {
+    let r = cand.range(f);
+    let mut best = NO_LABEL;
+    let mut best_cost = f32::INFINITY;
+    for (a, i) in r.enumerate() {
+        let c = cand.cost[i] + extra(a);
+        if c < best_cost {
+            best_cost = c;
+            best = cand.views[i];
+        }
+    }
+    best
+}

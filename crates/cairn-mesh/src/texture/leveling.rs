@@ -1,0 +1,541 @@
+//! Seam levelling. Global: Lempitsky & Ivanov's adjustment in Waechter et al.'s form, an additive colour
+//! correction `g` per (vertex, view) minimising
+//! `Σ_seam vertices Σ_view pairs (f_a + g_a − f_b − g_b)² + λ Σ_chart edges (g_u − g_w)² + ε Σ g²`,
+//! where `f` is the vertex's colour in a view averaged along its seam edges. The normal equations are a
+//! sparse symmetric positive definite system, solved for the three channels at once by Jacobi-
+//! preconditioned conjugate gradients; the correction is interpolated over each face of each patch.
+//! Local: the seam difference left after levelling (each view against the mean of the views at the
+//! vertex) is added at the seam pixels and faded linearly to zero over a strip of `blend_strip_px`
+//! pixels into the patch (feathering toward the common seam colour, a simpler stand-in for Waechter's
+//! Poisson editing of the strip).
+
+use std::collections::VecDeque;
+
+use rayon::prelude::*;
+
+use super::labeling::{NO_FACE, NO_LABEL};
+use super::patches::{MASK_COVERED, MASK_EMPTY, Patch, barycentric, project};
+use super::{PreparedView, TextureOptions};
+use crate::TriangleMesh;
+use crate::render::sample_bilinear;
+
+/// Weight λ of the correction's smoothness along chart edges, against 1 for a seam difference.
+const SMOOTHNESS_WEIGHT: f64 = 1.0;
+/// Ridge ε that pins the free constant of each connected group of corrections to zero.
+const RIDGE_WEIGHT: f64 = 1e-3;
+/// Relative residual at which conjugate gradients stop.
+const CG_TOLERANCE: f64 = 1e-4;
+/// Samples per half seam edge (from the vertex to the edge's midpoint).
+const EDGE_SAMPLES: usize = 5;
+
+/// The levelling's result: a correction per (vertex, view) slot, and the seam statistics.
+pub(crate) struct Leveling {
+    /// Slots of vertex `v`: `vertex_offsets[v] .. vertex_offsets[v + 1]`, their views in `slot_views`.
+    pub vertex_offsets: Vec<u32>,
+    pub slot_views: Vec<u16>,
+    /// Global correction per slot (grey levels).
+    pub correction: Vec<[f32; 3]>,
+    /// Per slot, the seam difference left after the global correction: the mean over the vertex's
+    /// sampled views minus this view (zero away from seams).
+    pub residual: Vec<[f32; 3]>,
+    pub jump_before: f64,
+    pub jump_after: f64,
+    pub iterations: usize,
+}
+
+impl Leveling {
+    #[inline]
+    pub fn slot(&self, vertex: u32, view: u16) -> Option<usize> {
+        let a = self.vertex_offsets[vertex as usize] as usize;
+        let b = self.vertex_offsets[vertex as usize + 1] as usize;
+        self.slot_views[a..b]
+            .iter()
+            .position(|&v| v == view)
+            .map(|k| a + k)
+    }
+}
+
+pub(crate) fn global_leveling(
+    mesh: &TriangleMesh,
+    views: &[PreparedView],
+    labels: &[u16],
+    adjacency: &[[u32; 3]],
+    options: &TextureOptions,
+) -> Leveling {
+    let nv = mesh.positions.len();
+    // Slots: the sorted unique (vertex, view) pairs of labelled faces.
+    let mut keys: Vec<u64> = mesh
+        .faces
+        .par_iter()
+        .zip(labels.par_iter())
+        .filter(|(_, l)| **l != NO_LABEL)
+        .flat_map_iter(|(f, &l)| f.iter().map(move |&v| ((v as u64) << 16) | l as u64))
+        .collect();
+    keys.par_sort_unstable();
+    keys.dedup();
+    let mut vertex_offsets = vec![0u32; nv + 1];
+    for &k in &keys {
+        vertex_offsets[(k >> 16) as usize + 1] += 1;
+    }
+    for v in 0..nv {
+        vertex_offsets[v + 1] += vertex_offsets[v];
+    }
+    let slot_views: Vec<u16> = keys.iter().map(|&k| (k & 0xffff) as u16).collect();
+    drop(keys);
+    let ns = slot_views.len();
+    let mut lev = Leveling {
+        vertex_offsets,
+        slot_views,
+        correction: vec![[0.0; 3]; ns],
+        residual: vec![[0.0; 3]; ns],
+        jump_before: 0.0,
+        jump_after: 0.0,
+        iterations: 0,
+    };
+
+    // Seam colours: along every seam edge, each side's view sampled from each endpoint to the midpoint.
+    let mut colour_sum = vec![[0f64; 3]; ns];
+    let mut colour_count = vec![0u32; ns];
+    let mut seam_edges: Vec<(u32, u32, u16)> = Vec::new();
+    for (f, face) in mesh.faces.iter().enumerate() {
+        let lf = labels[f];
+        for k in 0..3 {
+            let g = adjacency[f][k];
+            if g == NO_FACE || labels[g as usize] == lf {
+                continue;
+            }
+            if lf != NO_LABEL {
+                seam_edges.push((face[k], face[(k + 1) % 3], lf));
+            }
+        }
+    }
+    let samples: Vec<[[f32; 3]; 2]> = seam_edges
+        .par_iter()
+        .map(|&(a, b, l)| {
+            let view = &views[l as usize];
+            let pa = project(view, &mesh.positions[a as usize]);
+            let pb = project(view, &mesh.positions[b as usize]);
+            let mut out = [[0f32; 3]; 2];
+            for (end, (p, q)) in [(pa, pb), (pb, pa)].into_iter().enumerate() {
+                for s in 0..EDGE_SAMPLES {
+                    let t = 0.5 * s as f64 / (EDGE_SAMPLES - 1) as f64;
+                    let x = p[0] + (q[0] - p[0]) * t;
+                    let y = p[1] + (q[1] - p[1]) * t;
+                    let c =
+                        sample_bilinear(view.view.rgb, view.width, view.height, x as f32, y as f32);
+                    for ch in 0..3 {
+                        out[end][ch] += c[ch] / EDGE_SAMPLES as f32;
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    for (&(a, b, l), s) in seam_edges.iter().zip(&samples) {
+        for (v, c) in [(a, s[0]), (b, s[1])] {
+            if let Some(slot) = lev.slot(v, l) {
+                for ch in 0..3 {
+                    colour_sum[slot][ch] += c[ch] as f64;
+                }
+                colour_count[slot] += 1;
+            }
+        }
+    }
+    let colour: Vec<[f64; 3]> = colour_sum
+        .iter()
+        .zip(&colour_count)
+        .map(|(s, &n)| {
+            if n == 0 {
+                [0.0; 3]
+            } else {
+                [s[0] / n as f64, s[1] / n as f64, s[2] / n as f64]
+            }
+        })
+        .collect();
+    drop(samples);
+
+    // Seam pairs: the sampled slots of each vertex, pairwise.
+    let mut pairs: Vec<(u32, u32)> = Vec::new();
+    for v in 0..nv {
+        let a = lev.vertex_offsets[v] as usize;
+        let b = lev.vertex_offsets[v + 1] as usize;
+        for i in a..b {
+            if colour_count[i] == 0 {
+                continue;
+            }
+            for j in i + 1..b {
+                if colour_count[j] > 0 {
+                    pairs.push((i as u32, j as u32));
+                }
+            }
+        }
+    }
+    let jump = |g: &[[f32; 3]]| -> f64 {
+        if pairs.is_empty() {
+            return 0.0;
+        }
+        let s: f64 = pairs
+            .iter()
+            .map(|&(i, j)| {
+                let (i, j) = (i as usize, j as usize);
+                (0..3)
+                    .map(|ch| {
+                        (colour[i][ch] + g[i][ch] as f64 - colour[j][ch] - g[j][ch] as f64).abs()
+                    })
+                    .sum::<f64>()
+                    / 3.0
+            })
+            .sum();
+        s / pairs.len() as f64
+    };
+    lev.jump_before = jump(&lev.correction);
+
+    if options.seam_leveling && !pairs.is_empty() {
+        let (g, iterations) = solve(mesh, labels, &lev, &pairs, &colour, options);
+        lev.correction = g;
+        lev.iterations = iterations;
+    }
+    lev.jump_after = jump(&lev.correction);
+
+    // What is left at each seam vertex: the mean of its sampled views minus each view.
+    for v in 0..nv {
+        let a = lev.vertex_offsets[v] as usize;
+        let b = lev.vertex_offsets[v + 1] as usize;
+        let sampled: Vec<usize> = (a..b).filter(|&i| colour_count[i] > 0).collect();
+        if sampled.len() < 2 {
+            continue;
+        }
+        let mut mean = [0f64; 3];
+        for &i in &sampled {
+            for ch in 0..3 {
+                mean[ch] += (colour[i][ch] + lev.correction[i][ch] as f64) / sampled.len() as f64;
+            }
+        }
+        for &i in &sampled {
+            for ch in 0..3 {
+                lev.residual[i][ch] =
+                    (mean[ch] - colour[i][ch] - lev.correction[i][ch] as f64) as f32;
+            }
+        }
+    }
+    lev
+}
+
+/// Builds the normal equations and solves them by conjugate gradients; returns the correction and the
+/// number of iterations.
+fn solve(
+    mesh: &TriangleMesh,
+    labels: &[u16],
+    lev: &Leveling,
+    pairs: &[(u32, u32)],
+    colour: &[[f64; 3]],
+    options: &TextureOptions,
+) -> (Vec<[f32; 3]>, usize) {
+    let ns = lev.slot_views.len();
+    // Off-diagonal couplings (i < j) with their weights: chart edges, then seam pairs.
+    let mut couplings: Vec<(u64, f64)> = mesh
+        .faces
+        .par_iter()
+        .zip(labels.par_iter())
+        .filter(|(_, l)| **l != NO_LABEL)
+        .flat_map_iter(|(f, &l)| {
+            (0..3).filter_map(move |k| {
+                let a = lev.slot(f[k], l)? as u64;
+                let b = lev.slot(f[(k + 1) % 3], l)? as u64;
+                Some(((a.min(b) << 32) | a.max(b), SMOOTHNESS_WEIGHT))
+            })
+        })
+        .collect();
+    couplings.extend(pairs.iter().map(|&(i, j)| {
+        let (a, b) = (i.min(j) as u64, i.max(j) as u64);
+        ((a << 32) | b, 1.0)
+    }));
+    couplings.par_sort_unstable_by_key(|c| c.0);
+    let mut merged: Vec<(u32, u32, f64)> = Vec::with_capacity(couplings.len());
+    for (key, w) in couplings {
+        let (i, j) = ((key >> 32) as u32, key as u32);
+        match merged.last_mut() {
+            Some(last) if last.0 == i && last.1 == j => last.2 += w,
+            _ => merged.push((i, j, w)),
+        }
+    }
+    // CSR of the symmetric matrix (without the diagonal, kept apart).
+    let mut diag = vec![RIDGE_WEIGHT; ns];
+    let mut row_len = vec![0u32; ns + 1];
+    for &(i, j, w) in &merged {
+        diag[i as usize] += w;
+        diag[j as usize] += w;
+        row_len[i as usize + 1] += 1;
+        row_len[j as usize + 1] += 1;
+    }
+    for i in 0..ns {
+        row_len[i + 1] += row_len[i];
+    }
+    let row_start = row_len;
+    let mut fill: Vec<u32> = row_start[..ns].to_vec();
+    let mut cols = vec![0u32; row_start[ns] as usize];
+    let mut vals = vec![0f64; row_start[ns] as usize];
+    for &(i, j, w) in &merged {
+        for (r, c) in [(i, j), (j, i)] {
+            let at = fill[r as usize] as usize;
+            cols[at] = c;
+            vals[at] = -w;
+            fill[r as usize] += 1;
+        }
+    }
+    drop(merged);
+    // Right-hand side: each seam pair pulls slot i toward f_j − f_i.
+    let mut rhs = vec![[0f64; 3]; ns];
+    for &(i, j) in pairs {
+        let (i, j) = (i as usize, j as usize);
+        for ch in 0..3 {
+            let d = colour[j][ch] - colour[i][ch];
+            rhs[i][ch] += d;
+            rhs[j][ch] -= d;
+        }
+    }
+    let apply = |x: &[[f64; 3]], y: &mut [[f64; 3]]| {
+        y.par_iter_mut().enumerate().for_each(|(r, out)| {
+            let mut acc = [diag[r] * x[r][0], diag[r] * x[r][1], diag[r] * x[r][2]];
+            for k in row_start[r] as usize..row_start[r + 1] as usize {
+                let c = cols[k] as usize;
+                let v = vals[k];
+                acc[0] += v * x[c][0];
+                acc[1] += v * x[c][1];
+                acc[2] += v * x[c][2];
+            }
+            *out = acc;
+        });
+    };
+    let dot = |a: &[[f64; 3]], b: &[[f64; 3]]| -> [f64; 3] {
+        a.par_iter()
+            .zip(b.par_iter())
+            .map(|(p, q)| [p[0] * q[0], p[1] * q[1], p[2] * q[2]])
+            .reduce(|| [0.0; 3], |s, t| [s[0] + t[0], s[1] + t[1], s[2] + t[2]])
+    };
+    let mut x = vec![[0f64; 3]; ns];
+    let mut r = rhs.clone();
+    let precondition = |r: &[[f64; 3]], z: &mut [[f64; 3]]| {
+        z.par_iter_mut().enumerate().for_each(|(i, zi)| {
+            let d = 1.0 / diag[i];
+            *zi = [r[i][0] * d, r[i][1] * d, r[i][2] * d];
+        });
+    };
+    let mut z = vec![[0f64; 3]; ns];
+    precondition(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let b_norm = dot(&rhs, &rhs).map(f64::sqrt);
+    let mut ap = vec![[0f64; 3]; ns];
+    let mut iterations = 0;
+    for _ in 0..options.leveling_max_iterations {
+        let rr = dot(&r, &r);
+        if (0..3).all(|ch| rr[ch].sqrt() <= CG_TOLERANCE * b_norm[ch].max(1e-12)) {
+            break;
+        }
+        iterations += 1;
+        apply(&p, &mut ap);
+        let pap = dot(&p, &ap);
+        let alpha: [f64; 3] =
+            std::array::from_fn(|ch| if pap[ch] > 0.0 { rz[ch] / pap[ch] } else { 0.0 });
+        x.par_iter_mut()
+            .zip(r.par_iter_mut())
+            .zip(p.par_iter().zip(ap.par_iter()))
+            .for_each(|((xi, ri), (pi, api))| {
+                for ch in 0..3 {
+                    xi[ch] += alpha[ch] * pi[ch];
+                    ri[ch] -= alpha[ch] * api[ch];
+                }
+            });
+        precondition(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta: [f64; 3] = std::array::from_fn(|ch| {
+            if rz[ch] > 0.0 {
+                rz_new[ch] / rz[ch]
+            } else {
+                0.0
+            }
+        });
+        rz = rz_new;
+        p.par_iter_mut().zip(z.par_iter()).for_each(|(pi, zi)| {
+            for ch in 0..3 {
+                pi[ch] = zi[ch] + beta[ch] * pi[ch];
+            }
+        });
+    }
+    let g = x
+        .iter()
+        .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+        .collect();
+    (g, iterations)
+}
+
+/// Adds the corrections to every photo patch: the global one interpolated over each face, then (when
+/// asked) the local strip blending along seam edges.
+pub(crate) fn apply(
+    patches: &mut [Patch],
+    lev: &Leveling,
+    mesh: &TriangleMesh,
+    labels: &[u16],
+    adjacency: &[[u32; 3]],
+    options: &TextureOptions,
+) {
+    let strip = options.blend_strip_px as usize;
+    patches.par_iter_mut().for_each(|patch| {
+        if patch.label == NO_LABEL {
+            return;
+        }
+        let l = patch.label;
+        let (w, h) = (patch.width, patch.height);
+        let slot_of = |v: u32| lev.slot(v, l);
+        let mut correction = vec![[0f32; 3]; w * h];
+        if options.seam_leveling {
+            for r in 0..h {
+                for c in 0..w {
+                    let k = patch.face_px[r * w + c];
+                    if k == u32::MAX {
+                        continue;
+                    }
+                    let face = mesh.faces[patch.faces[k as usize] as usize];
+                    let bw =
+                        barycentric(&patch.corners[k as usize], c as f32 + 0.5, r as f32 + 0.5);
+                    let bw = clamp_weights(bw);
+                    let mut acc = [0f32; 3];
+                    for (corner, &wt) in bw.iter().enumerate() {
+                        if let Some(s) = slot_of(face[corner]) {
+                            for ch in 0..3 {
+                                acc[ch] += wt * lev.correction[s][ch];
+                            }
+                        }
+                    }
+                    correction[r * w + c] = acc;
+                }
+            }
+        }
+        if options.local_blending {
+            local_blend(patch, lev, mesh, labels, adjacency, strip, &mut correction);
+        }
+        // Ring pixels (photo pixels next to a face) take a covered neighbour's correction.
+        let mut ring_fix: Vec<(usize, [f32; 3])> = Vec::new();
+        for r in 0..h {
+            for c in 0..w {
+                let i = r * w + c;
+                if patch.mask[i] == MASK_COVERED || patch.mask[i] == MASK_EMPTY {
+                    continue;
+                }
+                'find: for rr in r.saturating_sub(1)..(r + 2).min(h) {
+                    for cc in c.saturating_sub(1)..(c + 2).min(w) {
+                        if patch.mask[rr * w + cc] == MASK_COVERED {
+                            ring_fix.push((i, correction[rr * w + cc]));
+                            break 'find;
+                        }
+                    }
+                }
+            }
+        }
+        for (i, v) in ring_fix {
+            correction[i] = v;
+        }
+        for (i, c) in correction.iter().enumerate() {
+            if patch.mask[i] == MASK_EMPTY {
+                continue;
+            }
+            for ch in 0..3 {
+                patch.rgb[i * 3 + ch] = (patch.rgb[i * 3 + ch] + c[ch]).clamp(0.0, 255.0);
+            }
+        }
+    });
+}
+
+fn clamp_weights(w: [f32; 3]) -> [f32; 3] {
+    let c = [w[0].max(0.0), w[1].max(0.0), w[2].max(0.0)];
+    let s = c[0] + c[1] + c[2];
+    if s > 0.0 {
+        [c[0] / s, c[1] / s, c[2] / s]
+    } else {
+        [1.0 / 3.0; 3]
+    }
+}
+
+/// Feathers the remaining seam difference into the patch: seam edges (toward a face of another view) are
+/// drawn with the residual interpolated between their endpoints, and each covered pixel within `strip`
+/// pixels (4-connected distance) of one gets that value scaled by `1 − distance / strip`.
+fn local_blend(
+    patch: &Patch,
+    lev: &Leveling,
+    mesh: &TriangleMesh,
+    labels: &[u16],
+    adjacency: &[[u32; 3]],
+    strip: usize,
+    correction: &mut [[f32; 3]],
+) {
+    let (w, h) = (patch.width, patch.height);
+    let l = patch.label;
+    let mut dist = vec![u16::MAX; w * h];
+    let mut target = vec![[0f32; 3]; w * h];
+    let mut queue = VecDeque::new();
+    for (k, &f) in patch.faces.iter().enumerate() {
+        let face = mesh.faces[f as usize];
+        for e in 0..3 {
+            let g = adjacency[f as usize][e];
+            if g == NO_FACE || labels[g as usize] == l || labels[g as usize] == NO_LABEL {
+                continue;
+            }
+            let (a, b) = (face[e], face[(e + 1) % 3]);
+            let (Some(sa), Some(sb)) = (lev.slot(a, l), lev.slot(b, l)) else {
+                continue;
+            };
+            let (ra, rb) = (lev.residual[sa], lev.residual[sb]);
+            let pa = patch.corners[k][e];
+            let pb = patch.corners[k][(e + 1) % 3];
+            let len = ((pb[0] - pa[0]).hypot(pb[1] - pa[1])).ceil() as usize * 2 + 1;
+            for s in 0..=len {
+                let t = s as f32 / len as f32;
+                let x = pa[0] + (pb[0] - pa[0]) * t;
+                let y = pa[1] + (pb[1] - pa[1]) * t;
+                let c = (x.max(0.0) as usize).min(w - 1);
+                let r = (y.max(0.0) as usize).min(h - 1);
+                let i = r * w + c;
+                if dist[i] != 0 {
+                    dist[i] = 0;
+                    target[i] = std::array::from_fn(|ch| ra[ch] + (rb[ch] - ra[ch]) * t);
+                    queue.push_back(i);
+                }
+            }
+        }
+    }
+    while let Some(i) = queue.pop_front() {
+        let d = dist[i] as usize;
+        if d + 1 >= strip {
+            continue;
+        }
+        let (r, c) = (i / w, i % w);
+        let mut visit = |j: usize| {
+            if dist[j] == u16::MAX && patch.mask[j] != MASK_EMPTY {
+                dist[j] = (d + 1) as u16;
+                target[j] = target[i];
+                queue.push_back(j);
+            }
+        };
+        if c > 0 {
+            visit(i - 1);
+        }
+        if c + 1 < w {
+            visit(i + 1);
+        }
+        if r > 0 {
+            visit(i - w);
+        }
+        if r + 1 < h {
+            visit(i + w);
+        }
+    }
+    for i in 0..w * h {
+        if dist[i] != u16::MAX && patch.mask[i] == MASK_COVERED {
+            let fade = 1.0 - dist[i] as f32 / strip as f32;
+            for ch in 0..3 {
+                correction[i][ch] += target[i][ch] * fade;
+            }
+        }
+    }
+}
