@@ -25,6 +25,8 @@ const SMOOTHNESS_WEIGHT: f64 = 1.0;
 const RIDGE_WEIGHT: f64 = 1e-3;
 /// Relative residual at which conjugate gradients stop.
 const CG_TOLERANCE: f64 = 1e-4;
+/// How far inside its face (pixels) a seam colour is sampled.
+const INWARD_PX: f64 = 1.5;
 /// Samples per half seam edge (from the vertex to the edge's midpoint).
 const EDGE_SAMPLES: usize = 5;
 
@@ -96,7 +98,8 @@ pub(crate) fn global_leveling(
     // Seam colours: along every seam edge, each side's view sampled from each endpoint to the midpoint.
     let mut colour_sum = vec![[0f64; 3]; ns];
     let mut colour_count = vec![0u32; ns];
-    let mut seam_edges: Vec<(u32, u32, u16)> = Vec::new();
+    // (edge start, edge end, opposite corner, the face's view)
+    let mut seam_edges: Vec<(u32, u32, u32, u16)> = Vec::new();
     for (f, face) in mesh.faces.iter().enumerate() {
         let lf = labels[f];
         for k in 0..3 {
@@ -105,22 +108,32 @@ pub(crate) fn global_leveling(
                 continue;
             }
             if lf != NO_LABEL {
-                seam_edges.push((face[k], face[(k + 1) % 3], lf));
+                seam_edges.push((face[k], face[(k + 1) % 3], face[(k + 2) % 3], lf));
             }
         }
     }
     let samples: Vec<[[f32; 3]; 2]> = seam_edges
         .par_iter()
-        .map(|&(a, b, l)| {
+        .map(|&(a, b, o, l)| {
             let view = &views[l as usize];
             let pa = project(view, &mesh.positions[a as usize]);
             let pb = project(view, &mesh.positions[b as usize]);
+            let po = project(view, &mesh.positions[o as usize]);
             let mut out = [[0f32; 3]; 2];
             for (end, (p, q)) in [(pa, pb), (pb, pa)].into_iter().enumerate() {
                 for s in 0..EDGE_SAMPLES {
                     let t = 0.5 * s as f64 / (EDGE_SAMPLES - 1) as f64;
-                    let x = p[0] + (q[0] - p[0]) * t;
-                    let y = p[1] + (q[1] - p[1]) * t;
+                    let (ex, ey) = (p[0] + (q[0] - p[0]) * t, p[1] + (q[1] - p[1]) * t);
+                    // A little inside this face: on the edge itself the photo may blend in whatever lies
+                    // beyond (the background at a silhouette).
+                    let (dx, dy) = (po[0] - ex, po[1] - ey);
+                    let d = dx.hypot(dy);
+                    let step = if d > 0.0 {
+                        INWARD_PX.min(0.5 * d) / d
+                    } else {
+                        0.0
+                    };
+                    let (x, y) = (ex + dx * step, ey + dy * step);
                     let c =
                         sample_bilinear(view.view.rgb, view.width, view.height, x as f32, y as f32);
                     for ch in 0..3 {
@@ -131,7 +144,7 @@ pub(crate) fn global_leveling(
             out
         })
         .collect();
-    for (&(a, b, l), s) in seam_edges.iter().zip(&samples) {
+    for (&(a, b, _, l), s) in seam_edges.iter().zip(&samples) {
         for (v, c) in [(a, s[0]), (b, s[1])] {
             if let Some(slot) = lev.slot(v, l) {
                 for ch in 0..3 {
@@ -415,29 +428,8 @@ pub(crate) fn apply(
         if options.local_blending {
             local_blend(patch, lev, mesh, labels, adjacency, strip, &mut correction);
         }
-        // Ring pixels (photo pixels next to a face) take a covered neighbour's correction.
-        let mut ring_fix: Vec<(usize, [f32; 3])> = Vec::new();
-        for r in 0..h {
-            for c in 0..w {
-                let i = r * w + c;
-                if patch.mask[i] == MASK_COVERED || patch.mask[i] == MASK_EMPTY {
-                    continue;
-                }
-                'find: for rr in r.saturating_sub(1)..(r + 2).min(h) {
-                    for cc in c.saturating_sub(1)..(c + 2).min(w) {
-                        if patch.mask[rr * w + cc] == MASK_COVERED {
-                            ring_fix.push((i, correction[rr * w + cc]));
-                            break 'find;
-                        }
-                    }
-                }
-            }
-        }
-        for (i, v) in ring_fix {
-            correction[i] = v;
-        }
         for (i, c) in correction.iter().enumerate() {
-            if patch.mask[i] == MASK_EMPTY {
+            if patch.mask[i] != MASK_COVERED {
                 continue;
             }
             for ch in 0..3 {

@@ -16,9 +16,9 @@
 //! 4. **Seam levelling** ([`leveling`]): Lempitsky & Ivanov's global adjustment as Waechter uses it, an
 //!    additive colour correction per (vertex, view) minimising the colour differences between views at seam
 //!    vertices plus the differences of the correction along chart edges (sparse least squares by conjugate
-//!    gradients), interpolated over each patch; then local blending, a Poisson-style correction in a strip
-//!    along each patch's seam pixels (the remaining seam difference, spread by a membrane solve and fading
-//!    to zero inside the strip).
+//!    gradients), interpolated over each patch; then, optionally, local blending: the seam difference left
+//!    at each seam vertex (against the mean of the views there) is drawn along the patch's seam edges and
+//!    feathered linearly to zero over a strip (a simpler stand-in for Waechter's Poisson editing).
 //! 5. **Atlas** ([`atlas`]): patches sorted by height and packed on shelves into pages of `page_size_px`
 //!    (the last page trimmed), pixels outside the faces filled by dilation so that bilinear and mipmap
 //!    sampling at a chart's border does not pick up the photo's unrelated pixels or the page's background.
@@ -70,7 +70,9 @@ pub struct TextureOptions {
     pub smoothness: f64,
     /// Global seam levelling [true].
     pub seam_leveling: bool,
-    /// Local (strip) blending along the seams after levelling [true].
+    /// Local (strip) blending along the seams [false]. On its own it lowers seam jumps almost as much as
+    /// global levelling; after global levelling it adds a little noise on our synthetic tests (its seam
+    /// targets come from the same few samples per vertex), hence off by default.
     pub local_blending: bool,
     /// Width of the local blending strip in pixels [12].
     pub blend_strip_px: u32,
@@ -96,7 +98,7 @@ impl Default for TextureOptions {
             page_size_px: 4096,
             smoothness: 0.5,
             seam_leveling: true,
-            local_blending: true,
+            local_blending: false,
             blend_strip_px: 12,
             min_view_cos: 0.1,
             padding_px: 2,
@@ -305,3 +307,6 @@ fn run(
     report.times_s.total_s = t_start.elapsed().as_secs_f64();
     Ok((textured, report))
 }
+
+#[cfg(test)]
+mod tests;

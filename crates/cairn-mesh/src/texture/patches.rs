@@ -11,8 +11,6 @@ use crate::TriangleMesh;
 
 /// Pixel states in [`Patch::mask`].
 pub(crate) const MASK_EMPTY: u8 = 0;
-/// Within one pixel of a covered pixel: the photo's pixel is kept (bilinear sampling inside a face reads it).
-pub(crate) const MASK_RING: u8 = 1;
 /// The centre lies on a face of the patch.
 pub(crate) const MASK_COVERED: u8 = 2;
 
@@ -211,22 +209,18 @@ fn make_patch(
             }
         }
     }
-    let mut mask = vec![MASK_EMPTY; width * height];
-    for r in 0..height {
-        for c in 0..width {
-            if face_px[r * width + c] == u32::MAX {
-                continue;
+    // Only covered pixels keep the photo: its other pixels may show the background or an occluder at a
+    // silhouette, which bilinear sampling at the chart's border would blend in; dilation refills them.
+    let mask = face_px
+        .iter()
+        .map(|&k| {
+            if k == u32::MAX {
+                MASK_EMPTY
+            } else {
+                MASK_COVERED
             }
-            mask[r * width + c] = MASK_COVERED;
-            for rr in r.saturating_sub(1)..(r + 2).min(height) {
-                for cc in c.saturating_sub(1)..(c + 2).min(width) {
-                    if mask[rr * width + cc] == MASK_EMPTY {
-                        mask[rr * width + cc] = MASK_RING;
-                    }
-                }
-            }
-        }
-    }
+        })
+        .collect();
     Patch {
         label,
         faces: members.iter().map(|&i| chart[i]).collect(),
