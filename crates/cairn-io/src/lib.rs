@@ -9,6 +9,8 @@
 //! - [`nerf_data`]: posed images for radiance fields (Blender `transforms_*.json`, LLFF, COLMAP + images).
 //! - [`ply`]: PLY point clouds, binary little-endian and ASCII, with xyz, optional rgb and normals.
 //! - [`mesh`]: triangle meshes (vertex-coloured and textured) in memory.
+//! - [`obj`] and [`glb`]: textured meshes as OBJ + MTL + PNG pages, and as binary glTF 2.0 with the pages
+//!   embedded.
 //!
 //! Readers validate everything they read and name the file and the line (text) or byte offset (binary)
 //! of what is wrong. Writers write to a temporary file beside the target and rename it into place, so a
@@ -19,10 +21,12 @@ pub mod bal;
 pub mod colmap;
 pub mod course;
 mod error;
+pub mod glb;
 pub mod ground_truth;
 pub mod mesh;
 pub mod nerf_data;
 mod numfmt;
+pub mod obj;
 pub mod ply;
 
 pub use atomic::write_atomic;
