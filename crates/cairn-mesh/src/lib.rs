@@ -11,6 +11,8 @@ mod error;
 pub mod marching_cubes;
 pub mod maxflow;
 pub mod poisson;
+pub mod render;
+pub mod texture;
 pub mod topology;
 
 pub use cairn_io::mesh::{TexturePage, TexturedMesh, TriangleMesh};
@@ -18,4 +20,7 @@ pub use delaunay::{DelaunayOptions, DelaunayReport, DelaunayTimes, delaunay_mesh
 pub use error::MeshError;
 pub use marching_cubes::marching_cubes;
 pub use poisson::{PoissonOptions, PoissonReport, PoissonTimes, poisson};
+pub use texture::{
+    DataTerm, TextureOptions, TextureReport, TextureTimes, TextureView, texture_mesh,
+};
 pub use topology::{Topology, topology};
