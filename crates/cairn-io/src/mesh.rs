@@ -140,6 +140,16 @@ impl TexturedMesh {
     }
 }
 
+fn check_faces(faces: &[[u32; 3]], n: usize, what: &str) -> Result<(), String> {
+    match faces
+        .iter()
+        .position(|f| f.iter().any(|&v| v as usize >= n))
+    {
+        Some(i) => Err(format!("face {i} refers to {what} {:?} of {n}", faces[i])),
+        None => Ok(()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -161,15 +171,5 @@ mod tests {
         assert!(n[..4].iter().all(|n| *n == [0.0, 0.0, 1.0]), "{n:?}");
         assert_eq!(n[4], [0.0; 3]);
         assert!(mesh.check().is_ok());
-    }
-}
-
-fn check_faces(faces: &[[u32; 3]], n: usize, what: &str) -> Result<(), String> {
-    match faces
-        .iter()
-        .position(|f| f.iter().any(|&v| v as usize >= n))
-    {
-        Some(i) => Err(format!("face {i} refers to {what} {:?} of {n}", faces[i])),
-        None => Ok(()),
     }
 }

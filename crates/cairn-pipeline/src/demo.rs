@@ -19,11 +19,17 @@ use cairn_testkit::{
 use serde::Serialize;
 
 use crate::dense::{DenseReport, DenseWorkspace, MapKind};
+use crate::mesh::{
+    MeshMethod, MeshOptions, TextureStageOptions, TextureStageReport, mesh, texture,
+};
 use crate::{
     CameraOptions, PipelineError, ReconstructOptions, ReconstructReport, Workspace, reconstruct,
     write_json, write_sparse_model,
 };
-use crate::{CloudScore, DenseOptions, dense, score_cloud};
+use crate::{
+    ChamferDistance, CloudScore, DenseOptions, chamfer_distance, dense, sample_mesh, score_cloud,
+};
+use cairn_mesh::topology::Topology;
 
 /// Mild, realistic distortion for each model, every extra parameter non-zero, so that the demo (and the
 /// pycolmap check that projects its points) exercises all of them.
@@ -58,6 +64,9 @@ pub struct PhotoDemoOptions {
     /// Go on to multi-view stereo with these options and score the dense cloud against the rendered
     /// surface; `None` stops at the sparse model. Default: [`PhotoDemoOptions::DENSE_MAX_IMAGE_SIZE`].
     pub dense: Option<DenseOptions>,
+    /// After the dense stage, mesh the cloud (Poisson and Delaunay), texture the mesh, and score both
+    /// against the rendered surface and held-out photos. Default true.
+    pub surfaces: bool,
 }
 
 impl PhotoDemoOptions {
@@ -81,6 +90,7 @@ impl Default for PhotoDemoOptions {
                 max_image_size: Self::DENSE_MAX_IMAGE_SIZE,
                 ..DenseOptions::default()
             }),
+            surfaces: true,
         }
     }
 }
@@ -99,6 +109,33 @@ pub struct DemoDenseReport {
     pub depth_within_1pct: f64,
     /// Share of the true pixels (in the scored region) with a depth.
     pub depth_completeness: f64,
+    /// The meshes and the texture, when asked for.
+    pub surfaces: Option<DemoSurfacesReport>,
+}
+
+/// One mesh of the demo against the rendered surface (both in the truth's frame, in the scored region).
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoMeshScore {
+    pub method: MeshMethod,
+    pub vertices: usize,
+    pub faces: usize,
+    pub seconds: f64,
+    pub topology: Topology,
+    /// Capped at 5 % of the extent.
+    pub chamfer: ChamferDistance,
+    /// At 0.2 % and 1 % of the extent.
+    pub scores: Vec<CloudScore>,
+}
+
+/// The demo's surfaces: `report/demo.json`'s `dense.surfaces`.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoSurfacesReport {
+    pub meshes: Vec<DemoMeshScore>,
+    /// The Poisson mesh textured from three photos in four, scored in the fourth.
+    pub texture: TextureStageReport,
+    /// `truth_from_estimate` as a row-major 4 × 4 matrix (`s·R | t`): how `bench/mesh` maps meshes of the
+    /// workspace onto `truth/surface.ply` (the true surface's samples in the scored region).
+    pub truth_from_estimate_4x4: [[f64; 4]; 4],
 }
 
 /// The demo's promise: every photo registered, every rotation within this of the truth.
@@ -196,6 +233,7 @@ pub fn photo_demo(
                 &images,
                 workspace,
                 &dense_options,
+                options.surfaces,
                 c,
                 progress,
             )?)
@@ -226,12 +264,14 @@ fn in_scored_region(p: &nalgebra::Vector3<f64>) -> bool {
 /// Runs [`dense`] on the demo's workspace and scores it: the fused cloud (mapped onto the truth by the
 /// cameras' Sim(3)) against the rendered surface, and each geometric depth map against the depth
 /// rendered from the true pose with the dense model's PINHOLE camera.
+#[allow(clippy::too_many_arguments)]
 fn score_dense(
     scene: &RenderScene,
     views: &[cairn_testkit::View],
     images: &std::path::Path,
     workspace: &Workspace,
     options: &DenseOptions,
+    surfaces: bool,
     comparison: &Comparison,
     progress: &dyn Progress,
 ) -> Result<DemoDenseReport, PipelineError> {
@@ -311,6 +351,18 @@ fn score_dense(
         .map(|f| score_cloud(&cloud, &truth_points, f * extent))
         .collect();
     errors.sort_unstable_by(f64::total_cmp);
+    let surfaces = if surfaces {
+        Some(score_surfaces(
+            workspace,
+            options,
+            sim,
+            &truth_points,
+            extent,
+            progress,
+        )?)
+    } else {
+        None
+    };
     let report = DemoDenseReport {
         report: out.report,
         extent,
@@ -318,8 +370,85 @@ fn score_dense(
         median_depth_error: errors.get(errors.len() / 2).copied().unwrap_or(f64::NAN),
         depth_within_1pct: within as f64 / true_pixels.max(1) as f64,
         depth_completeness: errors.len() as f64 / true_pixels.max(1) as f64,
+        surfaces,
     };
     Ok(report)
+}
+
+/// Meshes the demo's dense cloud both ways and scores the meshes against the true surface; textures the
+/// Poisson mesh from three photos in four and scores it in the fourth; writes `truth/surface.ply`.
+fn score_surfaces(
+    workspace: &Workspace,
+    dense_options: &DenseOptions,
+    sim: &cairn_core::Sim3,
+    truth_points: &[[f64; 3]],
+    extent: f64,
+    progress: &dyn Progress,
+) -> Result<DemoSurfacesReport, PipelineError> {
+    cairn_io::ply::write_ply(
+        &workspace.root().join("truth").join("surface.ply"),
+        &cairn_io::ply::PointCloud {
+            positions: truth_points.to_vec(),
+            ..Default::default()
+        },
+        cairn_io::ply::PlyOptions::default(),
+    )?;
+    let mut meshes = Vec::new();
+    for method in [MeshMethod::Poisson, MeshMethod::Delaunay] {
+        let options = MeshOptions {
+            model: dense_options.model,
+            method,
+            threads: dense_options.threads,
+            ..MeshOptions::default()
+        };
+        let out = mesh(workspace, &options, progress)?;
+        let in_truth: Vec<[f64; 3]> = out
+            .mesh
+            .positions
+            .iter()
+            .map(|p| {
+                let q = sim.apply(&nalgebra::Vector3::from(*p));
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let samples: Vec<[f64; 3]> = sample_mesh(&in_truth, &out.mesh.faces, 1e-3 * extent)
+            .into_iter()
+            .filter(|p| in_scored_region(&nalgebra::Vector3::from(*p)))
+            .collect();
+        meshes.push(DemoMeshScore {
+            method,
+            vertices: out.report.vertices,
+            faces: out.report.faces,
+            seconds: out.report.seconds,
+            topology: out.report.topology,
+            chamfer: chamfer_distance(&samples, truth_points, 0.05 * extent),
+            scores: [0.002, 0.01]
+                .iter()
+                .map(|f| score_cloud(&samples, truth_points, f * extent))
+                .collect(),
+        });
+    }
+
+    // Held-out texture quality, on the Poisson mesh (the same geometry for both renders).
+    let textured = texture(
+        workspace,
+        &TextureStageOptions {
+            model: dense_options.model,
+            mesh: Some(MeshMethod::Poisson),
+            hold_out_every: Some(4),
+            threads: dense_options.threads,
+            ..TextureStageOptions::default()
+        },
+        progress,
+    )?;
+    let m = sim.scale * sim.rotation.to_rotation_matrix().into_inner();
+    let t = sim.translation;
+    let row = |r: usize| [m[(r, 0)], m[(r, 1)], m[(r, 2)], t[r]];
+    Ok(DemoSurfacesReport {
+        meshes,
+        texture: textured.report,
+        truth_from_estimate_4x4: [row(0), row(1), row(2), [0.0, 0.0, 0.0, 1.0]],
+    })
 }
 
 /// What [`keypoint_demo`] did: `report/summary.json`.
@@ -472,6 +601,25 @@ impl std::fmt::Display for PhotoDemoReport {
                 100.0 * d.median_depth_error,
                 100.0 * d.depth_within_1pct
             )?;
+            if let Some(s) = &d.surfaces {
+                for m in &s.meshes {
+                    writeln!(
+                        f,
+                        "Mesh ({}): {} faces in {:.1} s, Chamfer {:.3} % of the extent, F1 at 1 % {:.1} % \
+                         (precision {:.1} %, recall {:.1} %), {} boundary and {} non-manifold edges",
+                        m.method.name(),
+                        m.faces,
+                        m.seconds,
+                        100.0 * m.chamfer.chamfer / d.extent,
+                        100.0 * m.scores[1].f1,
+                        100.0 * m.scores[1].precision,
+                        100.0 * m.scores[1].recall,
+                        m.topology.boundary_edges,
+                        m.topology.non_manifold_edges
+                    )?;
+                }
+                writeln!(f, "{}", s.texture)?;
+            }
         }
         Ok(())
     }

@@ -16,6 +16,8 @@
 //! - [`bal`]: bundle adjustment of BAL problems.
 //! - [`nerf`]: datasets as radiance-field training sets and views, orbit GIFs, PSNR curves (training itself is
 //!   `cairn_nerf::train`).
+//! - [`mesh`]: surfaces from the dense cloud (screened Poisson, Delaunay + graph cut) and their texture;
+//!   [`nerf_mesh`]: a coloured mesh from a radiance field's density.
 //! - `demo` (feature `demo`): the pipeline on rendered photos with known cameras, and the keypoint-level demo.
 //! - [`figures`]: keypoints and verified matches drawn for looking at the database stages.
 
@@ -47,7 +49,9 @@ pub mod evaluate;
 mod extract;
 pub mod figures;
 mod matching;
+pub mod mesh;
 pub mod nerf;
+pub mod nerf_mesh;
 pub mod reconstruct;
 mod verify;
 mod workspace;

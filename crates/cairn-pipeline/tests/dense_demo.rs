@@ -1,11 +1,13 @@
-//! The dense stage on rendered photos, end to end: reconstruct, then `dense`, scored against the rendered
-//! surface; a second run keeps every map; a lost map is computed again to the same cloud; bad workspaces
-//! are refused with the file named.
+//! The dense and surface stages on rendered photos, end to end: reconstruct, then `dense`, `mesh` (both
+//! methods) and `texture`, scored against the rendered surface and held-out photos; a second run keeps
+//! every map; a lost map is computed again to the same cloud; bad workspaces are refused with the file
+//! named.
 
 use cairn_core::{NoProgress, Rigid3};
 use cairn_io::colmap::{ModelFormat, read_model, write_model};
 use cairn_pipeline::demo::{PhotoDemoOptions, photo_demo};
 use cairn_pipeline::dense::{DenseWorkspace, MapKind};
+use cairn_pipeline::mesh::{MeshMethod, MeshOptions, TextureStageOptions, mesh, texture};
 use cairn_pipeline::{DenseOptions, PipelineError, Workspace, dense};
 use cairn_scene::{Image, Reconstruction};
 
@@ -77,6 +79,58 @@ fn dense_cloud_of_rendered_photos_matches_the_surface_and_resumes() {
             .join(format!("{first}.png"))
             .is_file()
     );
+
+    // Surfaces: both meshes lie on the rendered surface and cover it; the Poisson mesh is edge-manifold;
+    // the texture beats the vertex colours in photos it was not made from.
+    let s = d.surfaces.as_ref().expect("the demo meshed and textured");
+    for m in &s.meshes {
+        let at_1pct = m.scores[1];
+        assert!(at_1pct.f1 >= 0.9, "{:?}: F1 at 1 %: {at_1pct:?}", m.method);
+        assert!(
+            m.chamfer.chamfer <= 0.005 * d.extent,
+            "{:?}: Chamfer {:?} of extent {}",
+            m.method,
+            m.chamfer,
+            d.extent
+        );
+        assert_eq!(m.topology.non_manifold_edges, 0, "{:?}", m.method);
+    }
+    let held_out = s
+        .texture
+        .held_out
+        .as_ref()
+        .expect("scored in held-out photos");
+    let vertex_db = held_out.psnr_vertex_colors_db.expect("Poisson has colours");
+    assert!(
+        held_out.psnr_textured_db > vertex_db,
+        "textured {} dB, vertex colours {vertex_db} dB",
+        held_out.psnr_textured_db
+    );
+    let dense_dir = DenseWorkspace {
+        root: workspace.dense(0),
+    };
+    let poisson = cairn_io::ply::read_mesh_ply(&dense_dir.mesh(MeshMethod::Poisson)).unwrap();
+    assert_eq!(poisson.faces.len(), s.meshes[0].faces);
+    let obj = cairn_io::obj::read_obj(&dense_dir.textured_obj()).unwrap();
+    let glb = cairn_io::glb::read_glb(&dense_dir.textured_glb()).unwrap();
+    assert_eq!(obj.faces.len(), poisson.faces.len());
+    assert_eq!(glb.faces.len(), poisson.faces.len());
+    assert_eq!(obj.pages, glb.pages);
+    for side in ["front", "back"] {
+        for name in ["mesh-poisson", "mesh-delaunay", "mesh-textured"] {
+            let png = workspace.report().join(format!("{name}-{side}.png"));
+            assert!(png.is_file(), "{}", png.display());
+        }
+    }
+    // No dense cloud, no mesh: each refused with the file named.
+    let bare = tempfile::tempdir().unwrap();
+    let bare_ws = Workspace::create(bare.path()).unwrap();
+    let err = mesh(&bare_ws, &MeshOptions::default(), &NoProgress).unwrap_err();
+    assert!(matches!(err, PipelineError::NoDenseCloud { .. }), "{err}");
+    assert!(err.to_string().contains("fused.ply"), "{err}");
+    let err = texture(&bare_ws, &TextureStageOptions::default(), &NoProgress).unwrap_err();
+    assert!(matches!(err, PipelineError::NoMesh { .. }), "{err}");
+    assert!(err.to_string().contains("meshed-poisson.ply"), "{err}");
 
     // Started again: every map is kept, the same cloud comes out. (The demo runs dense with its seed.)
     let options = DenseOptions {

@@ -41,6 +41,9 @@ pub struct DemoArgs {
     /// Stop at the sparse model (no multi-view stereo, no dense cloud).
     #[arg(long)]
     no_dense: bool,
+    /// Stop at the dense cloud (no meshes, no texture).
+    #[arg(long)]
+    no_surfaces: bool,
     /// The dense stage's depth maps are at most this wide (the photos are undistorted and shrunk).
     #[arg(long, default_value_t = PhotoDemoOptions::DENSE_MAX_IMAGE_SIZE)]
     dense_max_image_size: usize,
@@ -86,6 +89,7 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
             max_image_size: args.dense_max_image_size,
             ..DenseOptions::default()
         }),
+        surfaces: !args.no_surfaces,
         ..PhotoDemoOptions::default()
     };
     println!(
@@ -107,6 +111,17 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
             workspace.dense(0).join("fused.ply").display(),
             workspace.dense(0).join("stereo").display(),
             workspace.report().join("depth").display()
+        );
+    }
+    if r.dense.as_ref().is_some_and(|d| d.surfaces.is_some()) {
+        let dense = workspace.dense(0);
+        println!(
+            "Surfaces: {}, {} (meshes), {} and {} (textured), {} (renders)",
+            dense.join("meshed-poisson.ply").display(),
+            dense.join("meshed-delaunay.ply").display(),
+            dense.join("textured.obj").display(),
+            dense.join("textured.glb").display(),
+            workspace.report().display()
         );
     }
     if !r.kept_its_promise() {

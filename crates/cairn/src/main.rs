@@ -5,6 +5,7 @@ mod demo;
 mod dense;
 mod evaluate;
 mod features;
+mod mesh;
 mod model;
 mod nerf;
 mod progress;
@@ -53,6 +54,10 @@ enum Command {
     Reconstruct(reconstruct::ReconstructArgs),
     /// Multi-view stereo on a reconstructed workspace: depth and normal maps, a fused dense cloud.
     Dense(dense::DenseArgs),
+    /// A surface from the dense cloud: screened Poisson or Delaunay + graph cut, as a PLY mesh.
+    Mesh(mesh::MeshArgs),
+    /// Texture a mesh from the photos: OBJ + MTL + PNG pages and a binary glTF.
+    Texture(mesh::TextureArgs),
     /// A model against ground-truth cameras: registered images, pose errors, relative-pose AUC.
     Evaluate(evaluate::EvaluateArgs),
     /// The course pipeline: calibrated images and precomputed matches to cameras and a sparse cloud.
@@ -74,6 +79,8 @@ fn main() {
         Command::Match(args) => features::run_match(args, quiet),
         Command::Reconstruct(args) => reconstruct::run(args, quiet),
         Command::Dense(args) => dense::run(args, quiet),
+        Command::Mesh(args) => mesh::run_mesh(args, quiet),
+        Command::Texture(args) => mesh::run_texture(args, quiet),
         Command::Evaluate(args) => evaluate::run(args),
         Command::Nerf { command } => nerf::run(command, quiet),
     };

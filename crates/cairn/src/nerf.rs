@@ -1,4 +1,4 @@
-//! `cairn nerf train|render|orbit|curve`: the arguments of `cairn-nerf`'s runs ([`cairn_nerf::train`],
+//! `cairn nerf train|render|orbit|curve|mesh`: the arguments of `cairn-nerf`'s runs ([`cairn_nerf::train`],
 //! [`cairn_nerf::views`]) on the datasets `cairn_pipeline::nerf` reads, and what is printed.
 
 use std::path::PathBuf;
@@ -13,6 +13,7 @@ use cairn_pipeline::nerf::{
     PngWriter, RenderViews, engine_for_rendering, orbit_circle, psnr_curve, render_views_of,
     training_set, write_orbit_gif,
 };
+use cairn_pipeline::nerf_mesh::{NerfMeshOptions, nerf_mesh};
 use cairn_pipeline::with_threads;
 use clap::{Args, Subcommand, ValueEnum};
 
@@ -30,6 +31,28 @@ pub enum NerfCommand {
     Orbit(OrbitArgs),
     /// Plot mean PSNR against training time from the metrics.json files of `nerf render` runs.
     Curve(CurveArgs),
+    /// Extract a coloured mesh (PLY) from a field: marching cubes on its density over the scene's box.
+    Mesh(MeshArgs),
+}
+
+#[derive(Args)]
+pub struct MeshArgs {
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The PLY mesh to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Grid points per axis.
+    #[arg(long, default_value_t = NerfMeshOptions::default().resolution)]
+    resolution: usize,
+    /// The density that is the surface.
+    #[arg(long, default_value_t = NerfMeshOptions::default().density_threshold)]
+    density_threshold: f32,
+    /// Half-size of the box sampled (default: the field's scene bound).
+    #[arg(long)]
+    bound: Option<f32>,
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(Args)]
@@ -226,6 +249,7 @@ pub fn run(cmd: NerfCommand, quiet: bool) -> Result<()> {
         NerfCommand::Render(a) => a.threads,
         NerfCommand::Orbit(a) => a.threads,
         NerfCommand::Curve(_) => None,
+        NerfCommand::Mesh(a) => a.threads,
     };
     let bars = Bars::new(quiet);
     let go = move || match cmd {
@@ -233,6 +257,7 @@ pub fn run(cmd: NerfCommand, quiet: bool) -> Result<()> {
         NerfCommand::Render(a) => render(a, &bars),
         NerfCommand::Orbit(a) => orbit(a, &bars),
         NerfCommand::Curve(a) => curve(a),
+        NerfCommand::Mesh(a) => mesh(a, &bars),
     };
     // `--threads 0` means one, as it always has.
     with_threads(threads.map(|n| n.max(1)), go)?
@@ -352,6 +377,24 @@ fn render(a: RenderArgs, bars: &Bars) -> Result<()> {
             m.render_seconds
         );
     }
+    Ok(())
+}
+
+fn mesh(a: MeshArgs, bars: &Bars) -> Result<()> {
+    let options = NerfMeshOptions {
+        resolution: a.resolution,
+        density_threshold: a.density_threshold,
+        bound: a.bound,
+    };
+    let (mesh, report) = nerf_mesh(&a.checkpoint, &options, bars)?;
+    if mesh.faces.is_empty() {
+        bail!(
+            "{report}: no surface at this density (see occupied share; lower --density-threshold or widen --bound)"
+        );
+    }
+    cairn_io::ply::write_mesh_ply(&a.out, &mesh, cairn_io::ply::PlyOptions::default())?;
+    println!("{report}");
+    println!("mesh: {}", a.out.display());
     Ok(())
 }
 

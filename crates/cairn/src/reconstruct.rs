@@ -71,6 +71,14 @@ pub struct ReconstructArgs {
     pub dense: bool,
     #[command(flatten)]
     pub dense_flags: crate::dense::DenseFlags,
+    /// Then a surface from the dense cloud (as `cairn mesh`; implies --dense).
+    #[arg(long)]
+    pub mesh: bool,
+    #[command(flatten)]
+    pub mesh_flags: crate::mesh::MeshFlags,
+    /// Then texture the mesh from the photos (as `cairn texture`; implies --dense --mesh).
+    #[arg(long)]
+    pub texture: bool,
 }
 
 impl ReconstructArgs {
@@ -115,9 +123,22 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> Result<()> {
             workspace.report().join("summary.json").display()
         );
     }
-    if args.dense {
+    if args.dense || args.mesh || args.texture {
         let options = args.dense_flags.options(args.threads, args.seed);
         crate::dense::run_dense(&args.images, &workspace, &options, quiet)?;
+    }
+    if args.mesh || args.texture {
+        let options = args.mesh_flags.options(0, args.threads);
+        crate::mesh::mesh_workspace(&workspace, &options, quiet)?;
+    }
+    if args.texture {
+        let options = cairn_pipeline::mesh::TextureStageOptions {
+            mesh: Some(args.mesh_flags.method),
+            figures: !args.mesh_flags.no_mesh_figures,
+            threads: args.threads,
+            ..Default::default()
+        };
+        crate::mesh::texture_workspace(&workspace, &options, quiet)?;
     }
     Ok(())
 }

@@ -107,7 +107,7 @@ impl DelaunayOptions {
 }
 
 /// Seconds spent in each stage of [`delaunay_mesh`].
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct DelaunayTimes {
     pub thinning_s: f64,
     pub tetrahedralization_s: f64,
@@ -121,7 +121,7 @@ pub struct DelaunayTimes {
 }
 
 /// What [`delaunay_mesh`] did.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct DelaunayReport {
     pub points_input: usize,
     /// Points merged into a neighbour by `min_point_distance` or because they coincide with one.

@@ -128,7 +128,7 @@ impl PoissonOptions {
 }
 
 /// Seconds spent in each stage.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct PoissonTimes {
     /// Normalising and sorting the samples, building the levels' node sets.
     pub octree_s: f64,
@@ -142,7 +142,7 @@ pub struct PoissonTimes {
 }
 
 /// What [`poisson`] did.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct PoissonReport {
     /// Grid nodes over all levels.
     pub octree_nodes: usize,

@@ -145,7 +145,7 @@ impl TextureOptions {
 }
 
 /// Seconds spent in each step.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct TextureTimes {
     pub visibility_s: f64,
     pub labeling_s: f64,
@@ -156,7 +156,7 @@ pub struct TextureTimes {
 }
 
 /// What texturing did.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct TextureReport {
     /// Faces that sample a photo.
     pub faces_textured: usize,
