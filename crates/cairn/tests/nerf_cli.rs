@@ -42,6 +42,22 @@ fn train(data: &Path, out: &Path, model: &str, steps: &str, extra: &[&str]) -> O
     cairn(&args)
 }
 
+/// `cairn nerf mesh` of the checkpoint in `out` at 24³ into `ply`.
+fn nerf_mesh(out: &Path, ply: &Path, threshold: &str) -> Output {
+    cairn(&[
+        &"nerf",
+        &"mesh",
+        &"--checkpoint",
+        &out.join("checkpoint.bin"),
+        &"--out",
+        &ply,
+        &"--resolution",
+        &"24",
+        &"--density-threshold",
+        &threshold,
+    ])
+}
+
 /// `cairn nerf orbit` of the checkpoint in `out` into `gif`, with the options in `extra`.
 fn orbit(
     out: &Path,
@@ -129,6 +145,31 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     let o = orbit(&out, &gif, "2", "16", &[]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF8"));
+
+    // A mesh of the barely trained field's density, at the first of these densities that it crosses
+    // inside the box: a coloured PLY mesh with normals inside the box sampled.
+    let ply = tmp.path().join("mesh.ply");
+    let o = ["0.01", "0.1", "1", "10", "100"]
+        .iter()
+        .map(|t| nerf_mesh(&out, &ply, t))
+        .find(|o| o.status.success())
+        .expect("the field crosses one of the densities");
+    let m = cairn_io::ply::read_mesh_ply(&ply).unwrap();
+    assert!(!m.faces.is_empty() && m.colors.is_some() && m.normals.is_some());
+    // "… grid over [-B, B]³ …": every vertex inside the box sampled.
+    let said = text(&o);
+    let bound: f64 = said
+        .split("over [-")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|b| b.parse().ok())
+        .unwrap_or_else(|| panic!("no box in {said}"));
+    assert!(
+        m.positions
+            .iter()
+            .flatten()
+            .all(|v| v.abs() <= bound * (1.0 + 1e-6))
+    );
 }
 
 #[test]
@@ -169,6 +210,20 @@ fn the_hash_grid_field_trains_and_renders_from_the_command_line() {
     // Around the training cameras instead of the origin.
     let o = orbit(&out, &gif, "1", "8", &[&"--data", &lego]);
     assert!(o.status.success(), "{}", text(&o));
+    // A mesh of the field's density: four steps leave the occupancy grid empty, which is said so, and
+    // nothing is written.
+    let ply = tmp.path().join("mesh.ply");
+    let o = nerf_mesh(&out, &ply, "25");
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("no surface at this density"),
+        "{}",
+        text(&o)
+    );
+    assert!(!ply.exists());
+    let o = nerf_mesh(&out, &ply, "0");
+    assert!(!o.status.success());
+    assert!(text(&o).contains("density_threshold"), "{}", text(&o));
     // The hash field with NeRF's coarse and fine passes instead.
     let o = train(
         &lego,
