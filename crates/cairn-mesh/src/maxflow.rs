@@ -23,20 +23,31 @@ enum Tree {
 }
 
 /// A directed graph with a source and a sink for one max-flow computation.
+/// One node's state, kept together because the search reads all of it at once.
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    /// Residual terminal capacity: positive = from the source, negative = to the sink.
+    terminal_residual: f64,
+    first_arc: u32,
+    parent: u32,
+    timestamp: u32,
+    distance: u32,
+    tree: Tree,
+    in_active_queue: bool,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Arc {
+    head: u32,
+    next: u32,
+    residual: f64,
+}
+
 #[derive(Clone, Debug, Default)]
 pub struct Graph {
-    /// Per node: residual terminal capacity, positive = from the source, negative = to the sink.
-    terminal_residual: Vec<f64>,
-    first_arc: Vec<u32>,
-    parent: Vec<u32>,
-    tree: Vec<Tree>,
-    timestamp: Vec<u32>,
-    distance: Vec<u32>,
-    in_active_queue: Vec<bool>,
-    /// Per arc (arc `a`'s reverse is `a ^ 1`).
-    arc_head: Vec<u32>,
-    arc_next: Vec<u32>,
-    arc_residual: Vec<f64>,
+    nodes: Vec<Node>,
+    /// Arc `a`'s reverse is `a ^ 1` (the pair shares a cache line).
+    arcs: Vec<Arc>,
     /// Flow already pushed through the terminal capacities that were set on both sides of one node.
     flow: f64,
     solved: bool,
@@ -46,16 +57,8 @@ impl Graph {
     /// An empty graph with room for `nodes` nodes and `edges` edge pairs.
     pub fn with_capacity(nodes: usize, edges: usize) -> Self {
         Graph {
-            terminal_residual: Vec::with_capacity(nodes),
-            first_arc: Vec::with_capacity(nodes),
-            parent: Vec::with_capacity(nodes),
-            tree: Vec::with_capacity(nodes),
-            timestamp: Vec::with_capacity(nodes),
-            distance: Vec::with_capacity(nodes),
-            in_active_queue: Vec::with_capacity(nodes),
-            arc_head: Vec::with_capacity(2 * edges),
-            arc_next: Vec::with_capacity(2 * edges),
-            arc_residual: Vec::with_capacity(2 * edges),
+            nodes: Vec::with_capacity(nodes),
+            arcs: Vec::with_capacity(2 * edges),
             flow: 0.0,
             solved: false,
         }
@@ -63,20 +66,24 @@ impl Graph {
 
     /// Adds `count` nodes without terminal capacities; returns the index of the first one.
     pub fn add_nodes(&mut self, count: usize) -> usize {
-        let first = self.first_arc.len();
-        let total = first + count;
-        self.terminal_residual.resize(total, 0.0);
-        self.first_arc.resize(total, NO_ARC);
-        self.parent.resize(total, NO_ARC);
-        self.tree.resize(total, Tree::Free);
-        self.timestamp.resize(total, 0);
-        self.distance.resize(total, 0);
-        self.in_active_queue.resize(total, false);
+        let first = self.nodes.len();
+        self.nodes.resize(
+            first + count,
+            Node {
+                terminal_residual: 0.0,
+                first_arc: NO_ARC,
+                parent: NO_ARC,
+                timestamp: 0,
+                distance: 0,
+                tree: Tree::Free,
+                in_active_queue: false,
+            },
+        );
         first
     }
 
     pub fn num_nodes(&self) -> usize {
-        self.first_arc.len()
+        self.nodes.len()
     }
 
     /// Adds `source_capacity` to the arc source → `node` and `sink_capacity` to the arc `node` → sink.
@@ -88,7 +95,7 @@ impl Graph {
         sink_capacity: f64,
     ) {
         debug_assert!(source_capacity >= 0.0 && sink_capacity >= 0.0);
-        let residual = self.terminal_residual[node];
+        let residual = self.nodes[node].terminal_residual;
         let (mut from_source, mut to_sink) = if residual > 0.0 {
             (residual + source_capacity, sink_capacity)
         } else {
@@ -98,27 +105,31 @@ impl Graph {
         self.flow += through;
         from_source -= through;
         to_sink -= through;
-        self.terminal_residual[node] = from_source - to_sink;
+        self.nodes[node].terminal_residual = from_source - to_sink;
     }
 
     /// Adds the arcs `from` → `to` with `capacity` and `to` → `from` with `reverse_capacity`.
     pub fn add_edge(&mut self, from: usize, to: usize, capacity: f64, reverse_capacity: f64) {
         debug_assert!(from != to && capacity >= 0.0 && reverse_capacity >= 0.0);
-        let arc = self.arc_head.len() as u32;
-        self.arc_head.push(to as u32);
-        self.arc_next.push(self.first_arc[from]);
-        self.arc_residual.push(capacity);
-        self.first_arc[from] = arc;
-        self.arc_head.push(from as u32);
-        self.arc_next.push(self.first_arc[to]);
-        self.arc_residual.push(reverse_capacity);
-        self.first_arc[to] = arc + 1;
+        let arc = self.arcs.len() as u32;
+        self.arcs.push(Arc {
+            head: to as u32,
+            next: self.nodes[from].first_arc,
+            residual: capacity,
+        });
+        self.nodes[from].first_arc = arc;
+        self.arcs.push(Arc {
+            head: from as u32,
+            next: self.nodes[to].first_arc,
+            residual: reverse_capacity,
+        });
+        self.nodes[to].first_arc = arc + 1;
     }
 
     /// Whether `node` is on the source side of the minimum cut found by [`Graph::max_flow`]. Nodes that
     /// neither tree reached are on the sink side.
     pub fn is_source_side(&self, node: usize) -> bool {
-        self.solved && self.tree[node] == Tree::Source
+        self.solved && self.nodes[node].tree == Tree::Source
     }
 
     /// Computes the maximum flow (= the minimum cut's capacity) from the source to the sink.
@@ -127,74 +138,74 @@ impl Graph {
         let mut active: VecDeque<u32> = VecDeque::new();
         let mut orphans: VecDeque<u32> = VecDeque::new();
         for i in 0..n {
-            self.in_active_queue[i] = false;
-            self.timestamp[i] = 0;
-            let r = self.terminal_residual[i];
+            self.nodes[i].in_active_queue = false;
+            self.nodes[i].timestamp = 0;
+            let r = self.nodes[i].terminal_residual;
             if r > 0.0 {
-                self.tree[i] = Tree::Source;
-                self.parent[i] = TERMINAL;
-                self.distance[i] = 1;
+                self.nodes[i].tree = Tree::Source;
+                self.nodes[i].parent = TERMINAL;
+                self.nodes[i].distance = 1;
             } else if r < 0.0 {
-                self.tree[i] = Tree::Sink;
-                self.parent[i] = TERMINAL;
-                self.distance[i] = 1;
+                self.nodes[i].tree = Tree::Sink;
+                self.nodes[i].parent = TERMINAL;
+                self.nodes[i].distance = 1;
             } else {
-                self.tree[i] = Tree::Free;
-                self.parent[i] = NO_ARC;
+                self.nodes[i].tree = Tree::Free;
+                self.nodes[i].parent = NO_ARC;
                 continue;
             }
-            self.in_active_queue[i] = true;
+            self.nodes[i].in_active_queue = true;
             active.push_back(i as u32);
         }
         let mut time: u32 = 0;
         while let Some(node) = active.pop_front() {
             let i = node as usize;
-            self.in_active_queue[i] = false;
-            let tree = self.tree[i];
+            self.nodes[i].in_active_queue = false;
+            let tree = self.nodes[i].tree;
             if tree == Tree::Free {
                 continue;
             }
             // Grow the tree from `i` until a path to the other tree is found.
             let mut middle_arc = NO_ARC;
-            let mut arc = self.first_arc[i];
+            let mut arc = self.nodes[i].first_arc;
             while arc != NO_ARC {
                 let a = arc as usize;
-                let j = self.arc_head[a] as usize;
+                let j = self.arcs[a].head as usize;
                 let residual = if tree == Tree::Source {
-                    self.arc_residual[a]
+                    self.arcs[a].residual
                 } else {
-                    self.arc_residual[a ^ 1]
+                    self.arcs[a ^ 1].residual
                 };
                 if residual > 0.0 {
-                    let tj = self.tree[j];
+                    let tj = self.nodes[j].tree;
                     if tj == Tree::Free {
-                        self.tree[j] = tree;
-                        self.parent[j] = arc ^ 1;
-                        self.timestamp[j] = self.timestamp[i];
-                        self.distance[j] = self.distance[i] + 1;
-                        if !self.in_active_queue[j] {
-                            self.in_active_queue[j] = true;
+                        self.nodes[j].tree = tree;
+                        self.nodes[j].parent = arc ^ 1;
+                        self.nodes[j].timestamp = self.nodes[i].timestamp;
+                        self.nodes[j].distance = self.nodes[i].distance + 1;
+                        if !self.nodes[j].in_active_queue {
+                            self.nodes[j].in_active_queue = true;
                             active.push_back(j as u32);
                         }
                     } else if tj != tree {
                         middle_arc = if tree == Tree::Source { arc } else { arc ^ 1 };
                         break;
-                    } else if self.timestamp[j] <= self.timestamp[i]
-                        && self.distance[j] > self.distance[i]
+                    } else if self.nodes[j].timestamp <= self.nodes[i].timestamp
+                        && self.nodes[j].distance > self.nodes[i].distance
                     {
                         // The paper's heuristic: prefer the shorter path to the terminal.
-                        self.parent[j] = arc ^ 1;
-                        self.timestamp[j] = self.timestamp[i];
-                        self.distance[j] = self.distance[i] + 1;
+                        self.nodes[j].parent = arc ^ 1;
+                        self.nodes[j].timestamp = self.nodes[i].timestamp;
+                        self.nodes[j].distance = self.nodes[i].distance + 1;
                     }
                 }
-                arc = self.arc_next[a];
+                arc = self.arcs[a].next;
             }
             if middle_arc == NO_ARC {
                 continue;
             }
             // `i` may have more paths: look at it again first.
-            self.in_active_queue[i] = true;
+            self.nodes[i].in_active_queue = true;
             active.push_front(node);
             time += 1;
             self.augment(middle_arc as usize, &mut orphans);
@@ -207,62 +218,62 @@ impl Graph {
     }
 
     fn augment(&mut self, middle: usize, orphans: &mut VecDeque<u32>) {
-        let s_node = self.arc_head[middle ^ 1] as usize;
-        let t_node = self.arc_head[middle] as usize;
-        let mut bottleneck = self.arc_residual[middle];
+        let s_node = self.arcs[middle ^ 1].head as usize;
+        let t_node = self.arcs[middle].head as usize;
+        let mut bottleneck = self.arcs[middle].residual;
         let mut x = s_node;
-        while self.parent[x] != TERMINAL {
-            let a = self.parent[x] as usize;
-            bottleneck = bottleneck.min(self.arc_residual[a ^ 1]);
-            x = self.arc_head[a] as usize;
+        while self.nodes[x].parent != TERMINAL {
+            let a = self.nodes[x].parent as usize;
+            bottleneck = bottleneck.min(self.arcs[a ^ 1].residual);
+            x = self.arcs[a].head as usize;
         }
-        bottleneck = bottleneck.min(self.terminal_residual[x]);
+        bottleneck = bottleneck.min(self.nodes[x].terminal_residual);
         let mut x = t_node;
-        while self.parent[x] != TERMINAL {
-            let a = self.parent[x] as usize;
-            bottleneck = bottleneck.min(self.arc_residual[a]);
-            x = self.arc_head[a] as usize;
+        while self.nodes[x].parent != TERMINAL {
+            let a = self.nodes[x].parent as usize;
+            bottleneck = bottleneck.min(self.arcs[a].residual);
+            x = self.arcs[a].head as usize;
         }
-        bottleneck = bottleneck.min(-self.terminal_residual[x]);
+        bottleneck = bottleneck.min(-self.nodes[x].terminal_residual);
 
-        self.arc_residual[middle] -= bottleneck;
-        self.arc_residual[middle ^ 1] += bottleneck;
+        self.arcs[middle].residual -= bottleneck;
+        self.arcs[middle ^ 1].residual += bottleneck;
         let mut x = s_node;
-        while self.parent[x] != TERMINAL {
-            let a = self.parent[x] as usize;
-            self.arc_residual[a] += bottleneck;
-            self.arc_residual[a ^ 1] -= bottleneck;
-            let next = self.arc_head[a] as usize;
-            if self.arc_residual[a ^ 1] <= 0.0 {
-                self.arc_residual[a ^ 1] = 0.0;
-                self.parent[x] = ORPHAN;
+        while self.nodes[x].parent != TERMINAL {
+            let a = self.nodes[x].parent as usize;
+            self.arcs[a].residual += bottleneck;
+            self.arcs[a ^ 1].residual -= bottleneck;
+            let next = self.arcs[a].head as usize;
+            if self.arcs[a ^ 1].residual <= 0.0 {
+                self.arcs[a ^ 1].residual = 0.0;
+                self.nodes[x].parent = ORPHAN;
                 orphans.push_back(x as u32);
             }
             x = next;
         }
-        self.terminal_residual[x] -= bottleneck;
-        if self.terminal_residual[x] <= 0.0 {
-            self.terminal_residual[x] = 0.0;
-            self.parent[x] = ORPHAN;
+        self.nodes[x].terminal_residual -= bottleneck;
+        if self.nodes[x].terminal_residual <= 0.0 {
+            self.nodes[x].terminal_residual = 0.0;
+            self.nodes[x].parent = ORPHAN;
             orphans.push_back(x as u32);
         }
         let mut x = t_node;
-        while self.parent[x] != TERMINAL {
-            let a = self.parent[x] as usize;
-            self.arc_residual[a ^ 1] += bottleneck;
-            self.arc_residual[a] -= bottleneck;
-            let next = self.arc_head[a] as usize;
-            if self.arc_residual[a] <= 0.0 {
-                self.arc_residual[a] = 0.0;
-                self.parent[x] = ORPHAN;
+        while self.nodes[x].parent != TERMINAL {
+            let a = self.nodes[x].parent as usize;
+            self.arcs[a ^ 1].residual += bottleneck;
+            self.arcs[a].residual -= bottleneck;
+            let next = self.arcs[a].head as usize;
+            if self.arcs[a].residual <= 0.0 {
+                self.arcs[a].residual = 0.0;
+                self.nodes[x].parent = ORPHAN;
                 orphans.push_back(x as u32);
             }
             x = next;
         }
-        self.terminal_residual[x] += bottleneck;
-        if self.terminal_residual[x] >= 0.0 {
-            self.terminal_residual[x] = 0.0;
-            self.parent[x] = ORPHAN;
+        self.nodes[x].terminal_residual += bottleneck;
+        if self.nodes[x].terminal_residual >= 0.0 {
+            self.nodes[x].terminal_residual = 0.0;
+            self.nodes[x].parent = ORPHAN;
             orphans.push_back(x as u32);
         }
         self.flow += bottleneck;
@@ -276,40 +287,40 @@ impl Graph {
         orphans: &mut VecDeque<u32>,
         active: &mut VecDeque<u32>,
     ) {
-        let tree = self.tree[x];
+        let tree = self.nodes[x].tree;
         let mut best_arc = NO_ARC;
         let mut best_distance = u32::MAX;
-        let mut arc = self.first_arc[x];
+        let mut arc = self.nodes[x].first_arc;
         while arc != NO_ARC {
             let a = arc as usize;
-            let j = self.arc_head[a] as usize;
+            let j = self.arcs[a].head as usize;
             // The arc that would carry flow from the new parent `j` to `x` (source tree) or from `x`
             // to `j` (sink tree).
             let residual = if tree == Tree::Source {
-                self.arc_residual[a ^ 1]
+                self.arcs[a ^ 1].residual
             } else {
-                self.arc_residual[a]
+                self.arcs[a].residual
             };
-            if self.tree[j] == tree && residual > 0.0 {
+            if self.nodes[j].tree == tree && residual > 0.0 {
                 // Is `j` still rooted at the terminal? Walk up, stopping at a node checked at this time.
                 let mut k = j;
                 let mut d: u32 = 0;
                 let rooted = loop {
-                    if self.timestamp[k] == time {
-                        d = d.saturating_add(self.distance[k]);
+                    if self.nodes[k].timestamp == time {
+                        d = d.saturating_add(self.nodes[k].distance);
                         break true;
                     }
-                    let p = self.parent[k];
+                    let p = self.nodes[k].parent;
                     d += 1;
                     if p == TERMINAL {
-                        self.timestamp[k] = time;
-                        self.distance[k] = 1;
+                        self.nodes[k].timestamp = time;
+                        self.nodes[k].distance = 1;
                         break true;
                     }
                     if p == ORPHAN || p == NO_ARC {
                         break false;
                     }
-                    k = self.arc_head[p as usize] as usize;
+                    k = self.arcs[p as usize].head as usize;
                 };
                 if rooted {
                     if d < best_distance {
@@ -318,51 +329,51 @@ impl Graph {
                     }
                     // Record the distances along the checked path for the next orphans.
                     let mut k = j;
-                    while self.timestamp[k] != time {
-                        self.timestamp[k] = time;
-                        self.distance[k] = d;
+                    while self.nodes[k].timestamp != time {
+                        self.nodes[k].timestamp = time;
+                        self.nodes[k].distance = d;
                         d = d.saturating_sub(1);
-                        k = self.arc_head[self.parent[k] as usize] as usize;
+                        k = self.arcs[self.nodes[k].parent as usize].head as usize;
                     }
                 }
             }
-            arc = self.arc_next[a];
+            arc = self.arcs[a].next;
         }
         if best_arc != NO_ARC {
-            self.parent[x] = best_arc;
-            self.timestamp[x] = time;
-            self.distance[x] = best_distance.saturating_add(1);
+            self.nodes[x].parent = best_arc;
+            self.nodes[x].timestamp = time;
+            self.nodes[x].distance = best_distance.saturating_add(1);
             return;
         }
         // No parent: `x` becomes free; its neighbours in the tree may reach it again later.
-        let mut arc = self.first_arc[x];
+        let mut arc = self.nodes[x].first_arc;
         while arc != NO_ARC {
             let a = arc as usize;
-            let j = self.arc_head[a] as usize;
-            if self.tree[j] == tree {
+            let j = self.arcs[a].head as usize;
+            if self.nodes[j].tree == tree {
                 let residual = if tree == Tree::Source {
-                    self.arc_residual[a ^ 1]
+                    self.arcs[a ^ 1].residual
                 } else {
-                    self.arc_residual[a]
+                    self.arcs[a].residual
                 };
-                if residual > 0.0 && !self.in_active_queue[j] {
-                    self.in_active_queue[j] = true;
+                if residual > 0.0 && !self.nodes[j].in_active_queue {
+                    self.nodes[j].in_active_queue = true;
                     active.push_back(j as u32);
                 }
-                let p = self.parent[j];
+                let p = self.nodes[j].parent;
                 if p != TERMINAL
                     && p != ORPHAN
                     && p != NO_ARC
-                    && self.arc_head[p as usize] as usize == x
+                    && self.arcs[p as usize].head as usize == x
                 {
-                    self.parent[j] = ORPHAN;
+                    self.nodes[j].parent = ORPHAN;
                     orphans.push_back(j as u32);
                 }
             }
-            arc = self.arc_next[a];
+            arc = self.arcs[a].next;
         }
-        self.tree[x] = Tree::Free;
-        self.parent[x] = NO_ARC;
+        self.nodes[x].tree = Tree::Free;
+        self.nodes[x].parent = NO_ARC;
     }
 }
 

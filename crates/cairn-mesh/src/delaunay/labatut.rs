@@ -3,11 +3,15 @@
 //!
 //! Every tetrahedron is a node; the source is "outside" (free space) and the sink "inside" (matter).
 //! For each point and each camera that saw it, with `alpha` the point's visibility weight:
-//! * the cell containing the camera gets `alpha` from the source (the camera is in free space);
+//! * the cell containing the camera gets `alpha` from the source (the camera is in free space); the walk
+//!   goes from the point back toward the camera and stops at the points' convex hull, so this is the
+//!   first cell outside the hull when the camera is outside it;
 //! * every facet the segment camera → point crosses gets `alpha · (1 − exp(−d² / 2σ²))` on its arc in
 //!   the direction of the ray, `d` being the distance from the crossing to the point: cutting there would
 //!   put matter in front of a seen point, and the decay lets the surface pass within ~σ of a noisy point;
-//! * the cell just behind the point (along the ray) gets `alpha` to the sink.
+//! * the cell just behind the point (along the ray) gets `alpha` to the sink;
+//! * the cells far outside the points' convex hull (with two or more bounding vertices) are tied to the
+//!   source.
 //!
 //! Each facet also gets, in both directions, Labatut's surface-quality term `λ · (1 − min(cos φ, cos ψ))`,
 //! where φ and ψ are the angles between the facet's plane and the circumspheres of its two tetrahedra
@@ -22,10 +26,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 
-use super::tetrahedralize::{FACE_VERTICES, NO_TET, Tetrahedralization};
+use super::tetrahedralize::{FACE_VERTICES, NO_TET, Tetrahedralization, morton_order};
 use crate::maxflow::Graph;
 
 /// Fixed-point scale of the summed weights (a ray adds at most 1 to one arc).
+const MIN_BOUNDING: usize = 2;
 const FIXED_POINT_SCALE: f64 = (1u64 << 24) as f64;
 
 #[inline]
@@ -59,20 +64,22 @@ pub(crate) struct CutResult {
     pub rays: usize,
     pub flow: f64,
     pub visibility_s: f64,
+    /// Building the graph (weights, quality terms) and its max-flow.
+    pub graph_s: f64,
     pub cut_s: f64,
 }
 
 /// Walks the segment `origin` → `target` from `start` (a tetrahedron containing `origin`), calling
-/// `crossed(t, i, s)` for each face `i` of `t` it leaves through at parameter `s`. Stops in the first
-/// tetrahedron that has `stop_vertex` as a vertex (the segment ends there: the star of a vertex is
-/// star-shaped from it) or whose exit lies beyond the target. Floating point: near-degenerate
-/// crossings may pick a neighbouring facet, which only shifts a weight; the walk always ends.
+/// `crossed(t, i, s)` for each face `i` of `t` it leaves through at parameter `s`. Stops in the
+/// tetrahedron that contains the target, or in the first one with a bounding vertex (outside the
+/// points' convex hull, where nothing more is to be learnt and the bounding vertices' long thin
+/// tetrahedra would make walks long). Floating point: a near-degenerate crossing may pick a
+/// neighbouring facet, which only shifts a weight; the walk always ends.
 fn walk_segment(
     tri: &Tetrahedralization,
     start: u32,
     origin: &[f64; 3],
     target: &[f64; 3],
-    stop_vertex: u32,
     mut crossed: impl FnMut(u32, usize, f64),
 ) -> u32 {
     let direction = sub(target, origin);
@@ -81,7 +88,7 @@ fn walk_segment(
     let max_steps = 4 * tri.tets.len() + 16;
     for _ in 0..max_steps {
         let v = tri.tets[t as usize];
-        if stop_vertex != NO_VERTEX && v.contains(&stop_vertex) {
+        if v.iter().any(|&x| tri.is_bounding_vertex(x)) {
             return t;
         }
         let mut best_face = 4usize;
@@ -165,13 +172,12 @@ fn facet_sphere_cos(tri: &Tetrahedralization, t: usize, i: usize, sphere: &([f64
 /// that saw it, as COLMAP does, so that merging points does not weaken the evidence.
 pub(crate) struct Rays<'a> {
     pub positions: &'a [[f64; 3]],
-    /// Per point, the vertex at exactly its position, or `NO_VERTEX` for a point merged into another.
+    /// Per point, the vertex that represents it (at its position, or the kept neighbour it was merged
+    /// into): the walks start next to it.
     pub vertex: &'a [u32],
     pub visibility: &'a [Vec<u32>],
     pub camera_centers: &'a [[f64; 3]],
 }
-
-pub(crate) const NO_VERTEX: u32 = u32::MAX;
 
 /// Builds the graph, cuts it and returns which tetrahedra are inside.
 pub(crate) fn label_cells(
@@ -181,27 +187,19 @@ pub(crate) fn label_cells(
 ) -> CutResult {
     let started = std::time::Instant::now();
     let num_tets = tri.tets.len();
-    let start_tet = (0..num_tets as u32)
-        .find(|&t| tri.is_live(t as usize))
-        .unwrap_or(0);
-    let mut random_state = 0x9E37_79B9_7F4A_7C15u64;
-    let camera_cells: Vec<u32> = rays
-        .camera_centers
-        .iter()
-        .map(|c| {
-            tri.locate(c, start_tet, &mut random_state)
-                .unwrap_or(NO_TET)
-        })
-        .collect();
-
+    let vertex_tets = tri.vertex_tets();
     let source: Vec<AtomicU64> = (0..num_tets).map(|_| AtomicU64::new(0)).collect();
     let sink: Vec<AtomicU64> = (0..num_tets).map(|_| AtomicU64::new(0)).collect();
     let facet: Vec<AtomicU64> = (0..4 * num_tets).map(|_| AtomicU64::new(0)).collect();
     let two_sigma_sq = 2.0 * weights.distance_sigma * weights.distance_sigma;
     let two_vis_sigma_sq = 2.0 * weights.visibility_sigma * weights.visibility_sigma;
-    let (ray_count, alpha_sum_fixed): (usize, u64) = (0..rays.positions.len())
-        .into_par_iter()
-        .map(|point_index| {
+    // Points in Morton order: consecutive rays touch the same tetrahedra (the tetrahedra were created
+    // in a spatially coherent order too), which matters more than anything else for speed here.
+    let order = morton_order(rays.positions);
+    let (ray_count, alpha_sum_fixed): (usize, u64) = order
+        .par_iter()
+        .map(|&point_index| {
+            let point_index = point_index as usize;
             let cameras = &rays.visibility[point_index];
             if cameras.is_empty() {
                 return (0, 0);
@@ -210,42 +208,53 @@ pub(crate) fn label_cells(
             let alpha = 1.0 - (-n * n / two_vis_sigma_sq).exp();
             let alpha_fixed = (alpha * FIXED_POINT_SCALE) as u64;
             let point = &rays.positions[point_index];
-            let vertex = rays.vertex[point_index];
+            let start = vertex_tets[rays.vertex[point_index] as usize];
+            if start == NO_TET {
+                return (0, 0);
+            }
             let mut count = 0;
             for &camera in cameras {
-                let Some(&camera_cell) = camera_cells.get(camera as usize) else {
+                let Some(camera_center) = rays.camera_centers.get(camera as usize) else {
                     continue;
                 };
-                if camera_cell == NO_TET {
-                    continue;
-                }
-                let origin = &rays.camera_centers[camera as usize];
-                let direction = sub(point, origin);
+                let direction = sub(point, camera_center);
                 let length = dot(&direction, &direction).sqrt();
                 if length <= 0.0 {
                     continue;
                 }
                 count += 1;
-                source[camera_cell as usize].fetch_add(alpha_fixed, Ordering::Relaxed);
-                let last = walk_segment(tri, camera_cell, origin, point, vertex, |t, i, s| {
-                    let d = (1.0 - s) * length;
-                    let w = alpha * (1.0 - (-d * d / two_sigma_sq).exp());
-                    facet[4 * t as usize + i]
-                        .fetch_add((w * FIXED_POINT_SCALE) as u64, Ordering::Relaxed);
-                });
-                // The cell just behind the point: located exactly from where the walk stopped.
-                let step = (1e-3 * weights.distance_sigma).max(1e-9 * length) / length;
-                let behind = [
-                    point[0] + step * direction[0],
-                    point[1] + step * direction[1],
-                    point[2] + step * direction[2],
-                ];
+                // Exactly located cells just in front of and just behind the point, then a walk back
+                // toward the camera: walks from the point are short and need no camera cell.
+                let step = (1e-3 * weights.distance_sigma).min(0.5 * length) / length;
                 let mut state = (point_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
                     ^ u64::from(camera).wrapping_mul(0xBF58_476D_1CE4_E5B9)
                     | 1;
-                if let Some(cell) = tri.locate(&behind, last, &mut state) {
+                let at = |f: f64| {
+                    [
+                        point[0] + f * direction[0],
+                        point[1] + f * direction[1],
+                        point[2] + f * direction[2],
+                    ]
+                };
+                let behind = at(step);
+                if let Some(cell) = tri.locate(&behind, start, &mut state) {
                     sink[cell as usize].fetch_add(alpha_fixed, Ordering::Relaxed);
                 }
+                let front = at(-step);
+                let Some(front_cell) = tri.locate(&front, start, &mut state) else {
+                    continue;
+                };
+                let remaining = (1.0 - step) * length;
+                let last = walk_segment(tri, front_cell, &front, camera_center, |t, i, s| {
+                    // Walking backward: the ray (camera → point) crosses this facet from the
+                    // neighbour into `t`.
+                    let d = step * length + s * remaining;
+                    let w = alpha * (1.0 - (-d * d / two_sigma_sq).exp());
+                    let n = tri.neighbors[t as usize][i] as usize;
+                    facet[4 * n + tri.mirror_face(t, i)]
+                        .fetch_add((w * FIXED_POINT_SCALE) as u64, Ordering::Relaxed);
+                });
+                source[last as usize].fetch_add(alpha_fixed, Ordering::Relaxed);
             }
             (count, alpha_fixed * count as u64)
         })
@@ -253,11 +262,11 @@ pub(crate) fn label_cells(
     let visibility_s = started.elapsed().as_secs_f64();
 
     let started = std::time::Instant::now();
-    // The quality term is relative to the visibility evidence of an average vertex, so that the
-    // balance does not depend on how many images saw each point.
-    let vertices = tri.first_bounding_vertex.max(1) as f64;
-    let quality_scale =
-        weights.quality_regularization * alpha_sum_fixed as f64 / FIXED_POINT_SCALE / vertices;
+    // The quality term is relative to the mean weight of one ray, so that λ = 1 means "one facet's
+    // worst quality weighs as much as an average ray", whatever the visibility weighting.
+    let quality_scale = weights.quality_regularization * alpha_sum_fixed as f64
+        / FIXED_POINT_SCALE
+        / ray_count.max(1) as f64;
     let spheres: Vec<([f64; 3], f64)> = (0..num_tets)
         .into_par_iter()
         .map(|t| {
@@ -295,8 +304,22 @@ pub(crate) fn label_cells(
         .collect();
     let mut graph = Graph::with_capacity(num_tets, 2 * num_tets);
     graph.add_nodes(num_tets);
+    // Cells with two or more bounding vertices are far outside the points' convex hull: free space,
+    // tied to the source by more than all the rays' evidence. Cells on a hull facet (one bounding
+    // vertex) are left to the cut, since the matter behind a hull facet (a ground plane, a wall seen
+    // from one side) lies in them.
+    let outside_fixed = alpha_sum_fixed.saturating_add(FIXED_POINT_SCALE as u64);
     for t in 0..num_tets {
-        let s = source[t].load(Ordering::Relaxed);
+        let mut s = source[t].load(Ordering::Relaxed);
+        if tri.is_live(t)
+            && tri.tets[t]
+                .iter()
+                .filter(|&&v| tri.is_bounding_vertex(v))
+                .count()
+                >= MIN_BOUNDING
+        {
+            s = s.saturating_add(outside_fixed);
+        }
         let k = sink[t].load(Ordering::Relaxed);
         if s != 0 || k != 0 {
             graph.add_terminal_capacities(
@@ -312,6 +335,7 @@ pub(crate) fn label_cells(
         }
     }
     drop(edges);
+    let graph_s = started.elapsed().as_secs_f64();
     let flow = graph.max_flow();
     let inside = (0..num_tets)
         .map(|t| tri.is_live(t) && !graph.is_source_side(t))
@@ -321,7 +345,8 @@ pub(crate) fn label_cells(
         rays: ray_count,
         flow,
         visibility_s,
-        cut_s: started.elapsed().as_secs_f64(),
+        graph_s,
+        cut_s: started.elapsed().as_secs_f64() - graph_s,
     }
 }
 

@@ -22,8 +22,8 @@ use tetrahedralize::Tetrahedralization;
 /// Options of [`delaunay_mesh`]. Defaults follow COLMAP's `DelaunayMeshing` options where they exist.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DelaunayOptions {
-    /// Points closer than this (world units) to an already kept point are merged into it before the
-    /// tetrahedralisation: its visibility list is added to the kept point's. The cloud is visited in
+    /// Points closer than this (world units) to an already kept point are not inserted in the
+    /// tetrahedralisation (their rays are still cast, to their own position). The cloud is visited in
     /// its order and a point is compared with the kept points of the 27 grid cells (of this size)
     /// around it, a simple 3-D stand-in for OpenMVS's merging of points that project within a few
     /// pixels. 0 keeps all points (exact duplicates are always merged). Default 0.
@@ -113,7 +113,9 @@ pub struct DelaunayTimes {
     pub tetrahedralization_s: f64,
     /// Walking the rays and summing their weights.
     pub visibility_s: f64,
-    /// Building the graph and its max-flow.
+    /// Building the graph (quality terms, edges).
+    pub graph_s: f64,
+    /// The max-flow.
     pub graph_cut_s: f64,
     /// Extracting, filtering and re-indexing the surface.
     pub surface_s: f64,
@@ -240,13 +242,14 @@ fn check_input(
     Ok(())
 }
 
-/// The indices of the points that are kept: a point closer than `distance` to an earlier kept one is
-/// dropped.
-fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
+/// The indices of the points that are kept (a point closer than `distance` to an earlier kept one is
+/// dropped) and, per point, the index in that list of the kept point that represents it.
+fn thin(positions: &[[f64; 3]], distance: f64) -> (Vec<u32>, Vec<u32>) {
     let n = positions.len();
     if distance <= 0.0 {
-        return (0..n as u32).collect();
+        return ((0..n as u32).collect(), (0..n as u32).collect());
     }
+    let mut representative = vec![0u32; n];
     let cell = |p: &[f64; 3]| {
         [
             (p[0] / distance).floor() as i64,
@@ -259,7 +262,7 @@ fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
     let distance_sq = distance * distance;
     for (i, p) in positions.iter().enumerate() {
         let c = cell(p);
-        let mut found = false;
+        let mut found = None;
         'search: for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
@@ -270,7 +273,7 @@ fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
                                 + (p[1] - q[1]).powi(2)
                                 + (p[2] - q[2]).powi(2);
                             if d < distance_sq {
-                                found = true;
+                                found = Some(representative[k as usize]);
                                 break 'search;
                             }
                         }
@@ -278,12 +281,16 @@ fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
                 }
             }
         }
-        if !found {
-            kept.push(i as u32);
-            grid.entry(c).or_default().push(i as u32);
+        match found {
+            Some(r) => representative[i] = r,
+            None => {
+                representative[i] = kept.len() as u32;
+                kept.push(i as u32);
+                grid.entry(c).or_default().push(i as u32);
+            }
         }
     }
-    kept
+    (kept, representative)
 }
 
 fn run(
@@ -300,7 +307,7 @@ fn run(
     };
 
     let started = Instant::now();
-    let kept = thin(positions, options.min_point_distance);
+    let (kept, representative) = thin(positions, options.min_point_distance);
     let kept_positions: Vec<[f64; 3]> = kept.iter().map(|&i| positions[i as usize]).collect();
     report.times_s.thinning_s = started.elapsed().as_secs_f64();
 
@@ -309,11 +316,12 @@ fn run(
     let vertex_of_kept = tri.insert_all(options.seed);
     report.times_s.tetrahedralization_s = started.elapsed().as_secs_f64();
 
-    // Per input point, the vertex at its exact position (itself, or the copy inserted first), if any.
-    let mut point_vertex = vec![labatut::NO_VERTEX; positions.len()];
-    for (k, &i) in kept.iter().enumerate() {
-        point_vertex[i as usize] = vertex_of_kept[k];
-    }
+    // Per input point, the vertex that represents it: itself, the copy inserted first, or the kept
+    // point it was merged into.
+    let point_vertex: Vec<u32> = representative
+        .iter()
+        .map(|&k| vertex_of_kept[k as usize])
+        .collect();
     let distinct = vertex_of_kept
         .iter()
         .enumerate()
@@ -348,6 +356,7 @@ fn run(
     report.rays = cut.rays;
     report.cut_capacity = cut.flow;
     report.times_s.visibility_s = cut.visibility_s;
+    report.times_s.graph_s = cut.graph_s;
     report.times_s.graph_cut_s = cut.cut_s;
 
     let started = Instant::now();

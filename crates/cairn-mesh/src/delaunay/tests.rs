@@ -201,6 +201,136 @@ fn a_sphere_seen_by_eight_cameras_gives_a_closed_outward_surface_on_it() {
     );
 }
 
+/// An open scene, as a facade or a ground: a square ground patch with a box on it, seen from a ring of
+/// cameras above. The matter behind the ground is outside the points' convex hull.
+#[test]
+fn a_box_on_the_ground_seen_from_above_is_reconstructed() {
+    let mut rng = SplitMix(31);
+    let cameras: Vec<[f64; 3]> = (0..10)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 10.0;
+            [2.5 * a.cos(), 2.5 * a.sin(), 1.5]
+        })
+        .collect();
+    // Surface samples with their true normals: the ground outside the box and the box's 5 faces.
+    let sample = |rng: &mut SplitMix| -> ([f64; 3], [f64; 3]) {
+        loop {
+            let face = rng.next() % 7;
+            let (u, v) = (rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0);
+            let (p, n) = match face {
+                0..=1 => ([u, v, 0.0], [0.0, 0.0, 1.0]),
+                2 => ([0.3 * u, 0.3 * v, 0.4], [0.0, 0.0, 1.0]),
+                3 => ([0.3, 0.3 * u, 0.2 + 0.2 * v], [1.0, 0.0, 0.0]),
+                4 => ([-0.3, 0.3 * u, 0.2 + 0.2 * v], [-1.0, 0.0, 0.0]),
+                5 => ([0.3 * u, 0.3, 0.2 + 0.2 * v], [0.0, 1.0, 0.0]),
+                _ => ([0.3 * u, -0.3, 0.2 + 0.2 * v], [0.0, -1.0, 0.0]),
+            };
+            if face <= 1 && p[0].abs() < 0.3 && p[1].abs() < 0.3 {
+                continue;
+            }
+            return (p, n);
+        }
+    };
+    let mut positions = Vec::new();
+    let mut normals = Vec::new();
+    let mut visibility = Vec::new();
+    for _ in 0..30_000 {
+        let (p, n) = sample(&mut rng);
+        // The ground is exactly flat (a hull facet with nothing of the cloud behind it), the box noisy.
+        let mut noisy = [p[0], p[1], p[2]].map(|x| x + 0.001 * rng.gaussian());
+        if p[2] == 0.0 {
+            noisy[2] = 0.0;
+        }
+        let seen: Vec<u32> = cameras
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| {
+                let to_camera = sub(c, &p);
+                dot(&to_camera, &n) > 0.1 * dot(&to_camera, &to_camera).sqrt()
+            })
+            .map(|(i, _)| i as u32)
+            .collect();
+        if seen.is_empty() {
+            continue;
+        }
+        positions.push(noisy);
+        normals.push(n);
+        visibility.push(seen);
+    }
+    let (mesh, report) = delaunay_mesh(
+        &positions,
+        None,
+        &visibility,
+        &cameras,
+        &DelaunayOptions::default(),
+    )
+    .expect("mesh");
+    mesh.check().expect("consistent mesh");
+    // Coverage: true surface samples (away from the patch's border) have a mesh face nearby.
+    let centroids: Vec<([f64; 3], [f64; 3])> = mesh
+        .faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| mesh.positions[i as usize]);
+            (
+                [
+                    (a[0] + b[0] + c[0]) / 3.0,
+                    (a[1] + b[1] + c[1]) / 3.0,
+                    (a[2] + b[2] + c[2]) / 3.0,
+                ],
+                cross(&sub(&b, &a), &sub(&c, &a)),
+            )
+        })
+        .collect();
+    let mut covered = 0;
+    let mut tested = 0;
+    let mut check_rng = SplitMix(77);
+    while tested < 1000 {
+        let (p, _) = sample(&mut check_rng);
+        if p[0].abs() > 0.9 || p[1].abs() > 0.9 {
+            continue;
+        }
+        tested += 1;
+        if centroids.iter().any(|(c, _)| {
+            let d = sub(c, &p);
+            dot(&d, &d) < 0.03 * 0.03
+        }) {
+            covered += 1;
+        }
+    }
+    assert!(
+        covered >= 950,
+        "{covered} of 1000 surface samples have a face within 0.03; {report:?}"
+    );
+    // Orientation: faces near a sample face the same way as the true surface there.
+    let mut agree = 0;
+    let mut near = 0;
+    for (c, normal) in &centroids {
+        // The true normal of the closest surface part: the box or the ground.
+        let on_box = c[0].abs() < 0.31 && c[1].abs() < 0.31 && c[2] > 0.005;
+        let truth = if !on_box || (c[2] - 0.4).abs() < 0.01 {
+            [0.0, 0.0, 1.0]
+        } else if (c[0].abs() - 0.3).abs() < 0.01 {
+            [c[0].signum(), 0.0, 0.0]
+        } else if (c[1].abs() - 0.3).abs() < 0.01 {
+            [0.0, c[1].signum(), 0.0]
+        } else {
+            continue;
+        };
+        if c[0].abs() > 0.9 || c[1].abs() > 0.9 {
+            continue;
+        }
+        near += 1;
+        if dot(normal, &truth) > 0.0 {
+            agree += 1;
+        }
+    }
+    assert!(
+        agree as f64 >= 0.95 * near as f64,
+        "{agree} of {near} faces face the free side"
+    );
+}
+
 #[test]
 fn thinning_merges_close_points_and_keeps_the_surface() {
     let scene = sphere_scene(20_000, 0.001, 12);

@@ -383,6 +383,19 @@ impl Tetrahedralization {
         Inserted::New(self.new_tets[0])
     }
 
+    /// Per vertex, one live tetrahedron incident to it (`NO_TET` for a vertex that was not inserted).
+    pub fn vertex_tets(&self) -> Vec<u32> {
+        let mut out = vec![NO_TET; self.points.len()];
+        for (t, v) in self.tets.iter().enumerate() {
+            if v[0] != NO_TET {
+                for &x in v {
+                    out[x as usize] = t as u32;
+                }
+            }
+        }
+        out
+    }
+
     /// The index of `t`'s face in its neighbour across face `i`.
     #[inline]
     pub fn mirror_face(&self, t: u32, i: usize) -> usize {
@@ -420,6 +433,36 @@ fn spread_bits(v: u64) -> u64 {
     x = (x | (x << 4)) & 0x10C3_0C30_C30C_30C3;
     x = (x | (x << 2)) & 0x1249_2492_4924_9249;
     x
+}
+
+/// The points' indices sorted along a Morton curve (for memory locality of per-point work).
+pub(crate) fn morton_order(points: &[[f64; 3]]) -> Vec<u32> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let extent = (0..3)
+        .map(|k| hi[k] - lo[k])
+        .fold(0.0f64, f64::max)
+        .max(1e-300);
+    let cells = ((1u64 << 21) - 1) as f64;
+    let mut keys: Vec<(u64, u32)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let q = |k: usize| (((p[k] - lo[k]) / extent * cells) as u64).min((1 << 21) - 1);
+            (
+                spread_bits(q(0)) | (spread_bits(q(1)) << 1) | (spread_bits(q(2)) << 2),
+                i as u32,
+            )
+        })
+        .collect();
+    keys.sort_unstable();
+    keys.into_iter().map(|(_, i)| i).collect()
 }
 
 /// Biased randomised insertion order (Amenta, Choi & Rote 2003): each point goes to the last round with
