@@ -277,11 +277,11 @@ pub(crate) fn label_cells(
             }
         })
         .collect();
-    // Per tetrahedron, its faces toward higher-numbered neighbours, as (i, capacity out, capacity in).
-    let edges: Vec<[(u32, f64, f64); 4]> = (0..num_tets)
+    // Per tetrahedron, the quality term of its faces toward higher-numbered neighbours.
+    let quality: Vec<[f32; 4]> = (0..num_tets)
         .into_par_iter()
         .map(|t| {
-            let mut out = [(NO_TET, 0.0, 0.0); 4];
+            let mut out = [0.0f32; 4];
             if !tri.is_live(t) {
                 return out;
             }
@@ -293,15 +293,12 @@ pub(crate) fn label_cells(
                 let k = tri.mirror_face(t as u32, i);
                 let cos_t = facet_sphere_cos(tri, t, i, &spheres[t]);
                 let cos_n = facet_sphere_cos(tri, n as usize, k, &spheres[n as usize]);
-                let quality = quality_scale * (1.0 - cos_t.min(cos_n));
-                let forward = facet[4 * t + i].load(Ordering::Relaxed) as f64 / FIXED_POINT_SCALE;
-                let backward =
-                    facet[4 * n as usize + k].load(Ordering::Relaxed) as f64 / FIXED_POINT_SCALE;
-                *slot = (n, forward + quality, backward + quality);
+                *slot = (1.0 - cos_t.min(cos_n)) as f32;
             }
             out
         })
         .collect();
+    drop(spheres);
     let mut graph = Graph::with_capacity(num_tets, 2 * num_tets);
     graph.add_nodes(num_tets);
     // Cells with two or more bounding vertices are far outside the points' convex hull: free space,
@@ -328,13 +325,24 @@ pub(crate) fn label_cells(
                 k as f64 / FIXED_POINT_SCALE,
             );
         }
-        for &(n, forward, backward) in &edges[t] {
-            if n != NO_TET {
-                graph.add_edge(t, n as usize, forward, backward);
+        if !tri.is_live(t) {
+            continue;
+        }
+        for i in 0..4 {
+            let n = tri.neighbors[t][i];
+            if n == NO_TET || (n as usize) < t {
+                continue;
             }
+            let k = tri.mirror_face(t as u32, i);
+            let q = quality_scale * f64::from(quality[t][i]);
+            let forward = facet[4 * t + i].load(Ordering::Relaxed) as f64 / FIXED_POINT_SCALE;
+            let backward =
+                facet[4 * n as usize + k].load(Ordering::Relaxed) as f64 / FIXED_POINT_SCALE;
+            graph.add_edge(t, n as usize, forward + q, backward + q);
         }
     }
-    drop(edges);
+    drop(quality);
+    drop(facet);
     let graph_s = started.elapsed().as_secs_f64();
     let flow = graph.max_flow();
     let inside = (0..num_tets)

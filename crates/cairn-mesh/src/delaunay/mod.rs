@@ -7,7 +7,14 @@
 //! 3. label every tetrahedron inside or outside by a minimum s-t cut of a graph whose weights come from
 //!    the rays camera → point (free space in front of a seen point, matter just behind it) and from a
 //!    surface-quality term ([`labatut`], [`crate::maxflow`]);
-//! 4. the surface is the set of facets between inside and outside cells, oriented toward the outside.
+//! 4. the surface is the set of facets between inside and outside cells, oriented toward the outside;
+//!    faces touching the bounding tetrahedron or with an overlong edge are dropped, and so are small
+//!    connected pieces.
+//!
+//! Not done: Jancosek & Pajdla's weakly-supported surfaces, OpenMVS's image-space point merging (a 3-D
+//! grid stands in for it), repair of non-manifold vertices or edges (the cut's surface is the
+//! boundary of a set of cells, so every edge has an even number of faces, but an edge or vertex may
+//! be shared by two sheets).
 
 mod labatut;
 mod tetrahedralize;
@@ -35,8 +42,10 @@ pub struct DelaunayOptions {
     /// multiple of the 25th percentile of the Delaunay edge lengths (COLMAP's `distance_sigma_factor`).
     /// Larger: smoother surface, more tolerant of noise. Default 1.
     pub distance_sigma_factor: f64,
-    /// Weight of Labatut's surface-quality term on every facet (COLMAP's `quality_regularization`).
-    /// Larger: smoother surface. Default 1.
+    /// Weight of Labatut's surface-quality term on every facet (COLMAP's `quality_regularization`),
+    /// in units of the mean weight of one ray (unlike COLMAP, whose unit is a ray of weight 1): a
+    /// facet whose circumspheres cut it at right angles costs this many average rays. Larger: smoother
+    /// surface through fewer of the points. Default 1.
     pub quality_regularization: f64,
     /// Faces with an edge longer than this times the median edge length of the surface are dropped
     /// (COLMAP's `max_side_length_factor`); 0 keeps all. Default 25.

@@ -495,7 +495,11 @@ fn bad_input_is_an_error_not_a_panic() {
 #[test]
 #[ignore]
 fn timing_on_large_spheres() {
-    for (points, threads) in [(300_000, 1), (600_000, 1), (600_000, 2)] {
+    let runs: Vec<(usize, usize)> = match std::env::var("CAIRN_TIMING_POINTS") {
+        Ok(n) => vec![(n.parse().unwrap_or(300_000), 1)],
+        Err(_) => vec![(300_000, 1), (600_000, 1), (600_000, 2)],
+    };
+    for (points, threads) in runs {
         let scene = sphere_scene(points, 0.002, 21);
         let options = DelaunayOptions {
             threads,
