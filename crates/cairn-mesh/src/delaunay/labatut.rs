@@ -85,7 +85,8 @@ fn walk_segment(
     let direction = sub(target, origin);
     let mut t = start;
     let mut entry = 4usize;
-    let max_steps = 4 * tri.tets.len() + 16;
+    // A guard against a floating-point cycle; real walks are tens of steps.
+    let max_steps = 100_000;
     for _ in 0..max_steps {
         let v = tri.tets[t as usize];
         if v.iter().any(|&x| tri.is_bounding_vertex(x)) {

@@ -316,13 +316,35 @@ fn run(
     };
 
     let started = Instant::now();
-    let (kept, representative) = thin(positions, options.min_point_distance);
-    let kept_positions: Vec<[f64; 3]> = kept.iter().map(|&i| positions[i as usize]).collect();
+    let (thinned, thinned_representative) = thin(positions, options.min_point_distance);
     report.times_s.thinning_s = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
+    // The vertices are stored in insertion (BRIO) order, so that the points of neighbouring
+    // tetrahedra are close in memory: the insertion is bound by memory latency.
+    let thinned_positions: Vec<[f64; 3]> = thinned.iter().map(|&i| positions[i as usize]).collect();
+    let order = tetrahedralize::brio_order(&thinned_positions, options.seed);
+    let mut position_in_order = vec![0u32; thinned.len()];
+    for (k, &j) in order.iter().enumerate() {
+        position_in_order[j as usize] = k as u32;
+    }
+    let kept: Vec<u32> = order.iter().map(|&j| thinned[j as usize]).collect();
+    let representative: Vec<u32> = thinned_representative
+        .iter()
+        .map(|&j| position_in_order[j as usize])
+        .collect();
+    drop(thinned_positions);
+    let kept_positions: Vec<[f64; 3]> = kept.iter().map(|&i| positions[i as usize]).collect();
     let mut tri = Tetrahedralization::new(&kept_positions, camera_centers);
-    let vertex_of_kept = tri.insert_all(options.seed);
+    let vertex_of_kept = tri.insert_in_order();
+    let mut vertex_rank = vec![u32::MAX; kept_positions.len()];
+    for (rank, &v) in tetrahedralize::morton_order(&kept_positions)
+        .iter()
+        .enumerate()
+    {
+        vertex_rank[v as usize] = rank as u32;
+    }
+    tri.sort_tets(&vertex_rank);
     report.times_s.tetrahedralization_s = started.elapsed().as_secs_f64();
 
     // Per input point, the vertex that represents it: itself, the copy inserted first, or the kept

@@ -150,8 +150,24 @@ impl Tetrahedralization {
         }
     }
 
+    /// Inserts the input points in their order (which should be spatially coherent); returns, per input
+    /// point, the vertex that represents it (itself, or an earlier point at exactly the same position).
+    pub fn insert_in_order(&mut self) -> Vec<u32> {
+        let n = self.first_bounding_vertex;
+        let mut vertex_of_point: Vec<u32> = (0..n).collect();
+        let mut hint = 0u32;
+        for p in 0..n {
+            match self.insert(p, hint) {
+                Inserted::New(t) => hint = t,
+                Inserted::Duplicate(v) => vertex_of_point[p as usize] = v,
+            }
+        }
+        vertex_of_point
+    }
+
     /// Inserts every input point in BRIO order; returns, per input point, the vertex that represents it
     /// (itself, or an earlier point at exactly the same position).
+    #[cfg(test)]
     pub fn insert_all(&mut self, seed: u64) -> Vec<u32> {
         let n = self.first_bounding_vertex as usize;
         let order = brio_order(&self.points[..n], seed);
@@ -381,6 +397,46 @@ impl Tetrahedralization {
         }
         self.edge_table_used.clear();
         Inserted::New(self.new_tets[0])
+    }
+
+    /// Renumbers the live tetrahedra along a Morton curve (by their lowest-ranked vertex in
+    /// `vertex_rank`) and drops the deleted slots, so that tetrahedra close in space are close in
+    /// memory for the ray walks and the max-flow, which are bound by memory latency.
+    pub fn sort_tets(&mut self, vertex_rank: &[u32]) {
+        let mut keys: Vec<(u32, u32)> = (0..self.tets.len())
+            .filter(|&t| self.is_live(t))
+            .map(|t| {
+                let rank = self.tets[t]
+                    .iter()
+                    .map(|&v| vertex_rank.get(v as usize).copied().unwrap_or(u32::MAX))
+                    .min()
+                    .unwrap_or(u32::MAX);
+                (rank, t as u32)
+            })
+            .collect();
+        keys.sort_unstable();
+        let mut new_index = vec![NO_TET; self.tets.len()];
+        for (k, &(_, t)) in keys.iter().enumerate() {
+            new_index[t as usize] = k as u32;
+        }
+        let tets: Vec<[u32; 4]> = keys.iter().map(|&(_, t)| self.tets[t as usize]).collect();
+        let neighbors: Vec<[u32; 4]> = keys
+            .iter()
+            .map(|&(_, t)| {
+                self.neighbors[t as usize].map(|n| {
+                    if n == NO_TET {
+                        NO_TET
+                    } else {
+                        new_index[n as usize]
+                    }
+                })
+            })
+            .collect();
+        self.marks = vec![0; tets.len()];
+        self.stamp = 0;
+        self.tets = tets;
+        self.neighbors = neighbors;
+        self.free_slots.clear();
     }
 
     /// Per vertex, one live tetrahedron incident to it (`NO_TET` for a vertex that was not inserted).
