@@ -30,6 +30,7 @@ use super::tetrahedralize::{FACE_VERTICES, NO_TET, Tetrahedralization, morton_or
 use crate::maxflow::Graph;
 
 /// Fixed-point scale of the summed weights (a ray adds at most 1 to one arc).
+/// Cells with at least this many bounding vertices are tied to free space (see `label_cells`).
 const MIN_BOUNDING: usize = 2;
 const FIXED_POINT_SCALE: f64 = (1u64 << 24) as f64;
 

@@ -394,6 +394,44 @@ fn the_same_input_gives_the_same_mesh_with_any_thread_count() {
 }
 
 #[test]
+fn degenerate_clouds_give_a_result_not_a_panic() {
+    let cameras = [[0.5, 0.5, 3.0], [0.2, 0.1, 2.0]];
+    // A flat grid seen from above (every point co-planar, many co-circular), then points on a line.
+    let mut grid = Vec::new();
+    for i in 0..30 {
+        for j in 0..30 {
+            grid.push([i as f64 / 29.0, j as f64 / 29.0, 0.0]);
+        }
+    }
+    let line: Vec<[f64; 3]> = (0..50).map(|i| [i as f64, 2.0 * i as f64, 0.5]).collect();
+    for (points, expected_faces) in [(grid, 2 * 29 * 29), (line, 0)] {
+        let visibility = vec![vec![0u32, 1]; points.len()];
+        let options = DelaunayOptions {
+            min_component_faces: 0,
+            ..Default::default()
+        };
+        let (mesh, _) =
+            delaunay_mesh(&points, None, &visibility, &cameras, &options).expect("mesh");
+        mesh.check().expect("consistent mesh");
+        // The flat grid is a hull facet with nothing behind it: still reconstructed, facing the cameras.
+        assert!(
+            mesh.faces.len() as f64 >= 0.95 * expected_faces as f64
+                && mesh.faces.len() <= expected_faces,
+            "{} faces, {expected_faces} expected",
+            mesh.faces.len()
+        );
+        for f in &mesh.faces {
+            let [a, b, c] = f.map(|i| mesh.positions[i as usize]);
+            assert!(
+                cross(&sub(&b, &a), &sub(&c, &a))[2] > 0.0,
+                "a face looks down"
+            );
+        }
+        assert!(mesh.positions.iter().all(|p| points.contains(p)));
+    }
+}
+
+#[test]
 fn bad_input_is_an_error_not_a_panic() {
     let scene = sphere_scene(100, 0.0, 1);
     let options = DelaunayOptions::default();

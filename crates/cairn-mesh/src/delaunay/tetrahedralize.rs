@@ -752,3 +752,31 @@ mod tests {
         check_empty_spheres(&tri, &vertex_of_point);
     }
 }
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// `cargo test -p cairn-mesh --release insertion_rate -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn insertion_rate() {
+        let mut state = 0x1234_5678_9ABC_DEF1u64;
+        let mut uniform = || (next_random(&mut state) >> 11) as f64 / (1u64 << 53) as f64;
+        let points: Vec<[f64; 3]> = (0..300_000)
+            .map(|_| [uniform(), uniform(), uniform()])
+            .collect();
+        let started = std::time::Instant::now();
+        let order = brio_order(&points, 0);
+        let ordered: Vec<[f64; 3]> = order.iter().map(|&i| points[i as usize]).collect();
+        let mut tri = Tetrahedralization::new(&ordered, &[]);
+        tri.insert_in_order();
+        let seconds = started.elapsed().as_secs_f64();
+        println!(
+            "{} points in {seconds:.2} s: {:.0} points/s, {} tetrahedra",
+            points.len(),
+            points.len() as f64 / seconds,
+            tri.num_live()
+        );
+    }
+}
