@@ -158,7 +158,8 @@ pub struct DelaunayReport {
 ///
 /// `visibility[i]` lists indices into `camera_centers` of the images that saw point i (COLMAP's
 /// `fused.ply.vis`). `colors`, when given, is as long as `positions` and colours the vertices. Faces are
-/// counter-clockwise seen from free space (the side the cameras saw). The vertices are input points.
+/// counter-clockwise seen from free space (the side the cameras saw); the vertices are input points,
+/// with area-weighted normals.
 pub fn delaunay_mesh(
     positions: &[[f64; 3]],
     colors: Option<&[[u8; 3]]>,
@@ -422,6 +423,7 @@ fn run(
             *v = *slot;
         }
     }
+    let normals = vertex_normals(&mesh_positions, &faces);
     report.faces = faces.len();
     report.vertices = mesh_positions.len();
     report.times_s.surface_s = started.elapsed().as_secs_f64();
@@ -429,12 +431,49 @@ fn run(
     Ok((
         TriangleMesh {
             positions: mesh_positions,
-            normals: None,
+            normals: Some(normals),
             colors: mesh_colors,
             faces,
         },
         report,
     ))
+}
+
+/// Area-weighted unit vertex normals of counter-clockwise faces (zero for an isolated vertex).
+fn vertex_normals(positions: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
+    let mut sums = vec![[0.0f64; 3]; positions.len()];
+    for f in faces {
+        let [a, b, c] = f.map(|i| positions[i as usize]);
+        let (u, v) = (
+            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+        );
+        // The cross product's length is twice the area: the sum is area-weighted.
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &i in f {
+            for k in 0..3 {
+                sums[i as usize][k] += n[k];
+            }
+        }
+    }
+    sums.iter()
+        .map(|s| {
+            let length = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            if length > 0.0 {
+                [
+                    (s[0] / length) as f32,
+                    (s[1] / length) as f32,
+                    (s[2] / length) as f32,
+                ]
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect()
 }
 
 /// The `fraction` quantile of the lengths of the Delaunay edges between input points (each edge is

@@ -182,6 +182,21 @@ fn a_sphere_seen_by_eight_cameras_gives_a_closed_outward_surface_on_it() {
         "{outward} of {} faces point outward",
         mesh.faces.len()
     );
+    let normals = mesh.normals.as_ref().expect("normals");
+    let radial = mesh
+        .positions
+        .iter()
+        .zip(normals)
+        .filter(|(p, n)| {
+            let r = sub(p, &CENTER);
+            dot(&r, &n.map(f64::from)) > 0.9 * dot(&r, &r).sqrt()
+        })
+        .count();
+    assert!(
+        radial as f64 >= 0.98 * normals.len() as f64,
+        "{radial} of {} vertex normals within 25 degrees of the radius",
+        normals.len()
+    );
 
     // Watertight: every edge is shared by exactly two faces, once in each direction.
     let mut directed: Vec<(u32, u32)> = mesh
@@ -534,7 +549,12 @@ fn bad_input_is_an_error_not_a_panic() {
 #[ignore]
 fn timing_on_large_spheres() {
     let runs: Vec<(usize, usize)> = match std::env::var("CAIRN_TIMING_POINTS") {
-        Ok(n) => vec![(n.parse().unwrap_or(300_000), 1)],
+        // "points" or "points,threads"
+        Ok(text) => {
+            let mut parts = text.split(',').map(|s| s.trim().parse::<usize>().ok());
+            let points = parts.next().flatten().unwrap_or(300_000);
+            vec![(points, parts.next().flatten().unwrap_or(1))]
+        }
         Err(_) => vec![(300_000, 1), (600_000, 1), (600_000, 2)],
     };
     for (points, threads) in runs {
