@@ -347,6 +347,46 @@ fn a_box_on_the_ground_seen_from_above_is_reconstructed() {
 }
 
 #[test]
+fn outliers_in_free_space_are_carved_away() {
+    let mut scene = sphere_scene(20_000, 0.002, 14);
+    // 2 % outliers scattered between the sphere and the cameras, each claimed by two cameras.
+    let mut rng = SplitMix(15);
+    for _ in 0..400 {
+        let n = rng.unit_vector();
+        let r = RADIUS * (1.1 + 0.8 * rng.uniform());
+        scene.positions.push([
+            CENTER[0] + r * n[0],
+            CENTER[1] + r * n[1],
+            CENTER[2] + r * n[2],
+        ]);
+        scene.colors.push([255, 0, 0]);
+        let a = (rng.next() % 8) as u32;
+        scene
+            .visibility
+            .push(vec![a, (a + 1 + (rng.next() % 7) as u32) % 8]);
+    }
+    let (mesh, report) = delaunay_mesh(
+        &scene.positions,
+        Some(&scene.colors),
+        &scene.visibility,
+        &scene.cameras,
+        &DelaunayOptions::default(),
+    )
+    .expect("mesh");
+    let off = mesh
+        .positions
+        .iter()
+        .filter(|p| (dot(&sub(p, &CENTER), &sub(p, &CENTER)).sqrt() - RADIUS).abs() > 0.01 * RADIUS)
+        .count();
+    assert!(off <= 5, "{off} mesh vertices are outliers; {report:?}");
+    let covered = single_crossing_fraction(&mesh, 1000, 7);
+    assert!(
+        covered >= 0.98,
+        "only {covered} of the rays cross the surface exactly once"
+    );
+}
+
+#[test]
 fn thinning_merges_close_points_and_keeps_the_surface() {
     let scene = sphere_scene(20_000, 0.001, 12);
     let options = DelaunayOptions {
