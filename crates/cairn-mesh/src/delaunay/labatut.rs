@@ -2,10 +2,12 @@
 //! distance-decayed facet weights of COLMAP's `delaunay_mesher`).
 //!
 //! Every tetrahedron is a node; the source is "outside" (free space) and the sink "inside" (matter).
-//! For each point and each camera that saw it, with `alpha` the point's visibility weight:
-//! * the cell containing the camera gets `alpha` from the source (the camera is in free space); the walk
-//!   goes from the point back toward the camera and stops at the points' convex hull, so this is the
-//!   first cell outside the hull when the camera is outside it;
+//! For each input point (also those thinned out of the tetrahedralisation) and each camera that saw
+//! it, with `alpha = 1 − exp(−n² / 2σ_v²)` for a point seen in `n` images:
+//! * the segment is walked from the point back toward the camera; the cell where the walk ends gets
+//!   `alpha` from the source (free space). The walk ends at the camera, or at the first cell outside
+//!   the points' convex hull (one with a bounding vertex), since beyond it the bounding vertices' long
+//!   thin cells would make every walk long and tell nothing about the surface;
 //! * every facet the segment camera → point crosses gets `alpha · (1 − exp(−d² / 2σ²))` on its arc in
 //!   the direction of the ray, `d` being the distance from the crossing to the point: cutting there would
 //!   put matter in front of a seen point, and the decay lets the surface pass within ~σ of a noisy point;
@@ -13,11 +15,12 @@
 //! * the cells far outside the points' convex hull (with two or more bounding vertices) are tied to the
 //!   source.
 //!
-//! Each facet also gets, in both directions, Labatut's surface-quality term `λ · (1 − min(cos φ, cos ψ))`,
-//! where φ and ψ are the angles between the facet's plane and the circumspheres of its two tetrahedra
-//! (`cos = |distance of the circumcentre to the plane| / circumradius`). Facets of a well-sampled
-//! surface have both circumcentres far off their plane (cos ≈ 1), so they are cheap to cut; facets
-//! across the matter are expensive.
+//! Each facet also gets, in both directions, Labatut's surface-quality term
+//! `λ · ā · (1 − min(cos φ, cos ψ))`, where `ā` is the mean `alpha` of the rays and φ, ψ the angles
+//! between the facet's plane and the circumspheres of its two tetrahedra (`cos` = signed distance of
+//! the circumcentre to the plane, positive on the tetrahedron's side, over the circumradius). Facets of
+//! a well-sampled surface have both circumcentres far off their plane on their own sides (cos ≈ 1), so
+//! they are cheap to cut; facets across the matter or of obtuse tetrahedra are expensive.
 //!
 //! Rays are walked in parallel; their weights are summed as fixed-point integers, so that the sums
 //! (and the cut) do not depend on the order in which threads add them.
