@@ -92,7 +92,7 @@ fn walk_segment(
     // A guard against a floating-point cycle; real walks are tens of steps.
     let max_steps = 100_000;
     for _ in 0..max_steps {
-        let v = tri.tets[t as usize];
+        let v = tri.cells[t as usize].vertices;
         if v.iter().any(|&x| tri.is_bounding_vertex(x)) {
             return t;
         }
@@ -119,7 +119,7 @@ fn walk_segment(
         if best_face == 4 || best_s >= 1.0 {
             return t;
         }
-        let next = tri.neighbors[t as usize][best_face];
+        let next = tri.cells[t as usize].neighbors[best_face];
         if next == NO_TET {
             return t;
         }
@@ -131,7 +131,7 @@ fn walk_segment(
 }
 
 fn circumsphere(tri: &Tetrahedralization, t: usize) -> ([f64; 3], f64) {
-    let v = tri.tets[t];
+    let v = tri.cells[t].vertices;
     let p0 = &tri.points[v[0] as usize];
     let a = sub(&tri.points[v[1] as usize], p0);
     let b = sub(&tri.points[v[2] as usize], p0);
@@ -155,7 +155,7 @@ fn circumsphere(tri: &Tetrahedralization, t: usize) -> ([f64; 3], f64) {
 
 /// cos of the angle between face `i` of `t`'s plane and `t`'s circumsphere.
 fn facet_sphere_cos(tri: &Tetrahedralization, t: usize, i: usize, sphere: &([f64; 3], f64)) -> f64 {
-    let v = tri.tets[t];
+    let v = tri.cells[t].vertices;
     let f = FACE_VERTICES[i];
     let a = &tri.points[v[f[0]] as usize];
     let normal = cross(
@@ -191,7 +191,7 @@ pub(crate) fn label_cells(
     weights: GraphWeights,
 ) -> CutResult {
     let started = std::time::Instant::now();
-    let num_tets = tri.tets.len();
+    let num_tets = tri.cells.len();
     let vertex_tets = tri.vertex_tets();
     let source: Vec<AtomicU64> = (0..num_tets).map(|_| AtomicU64::new(0)).collect();
     let sink: Vec<AtomicU64> = (0..num_tets).map(|_| AtomicU64::new(0)).collect();
@@ -255,7 +255,7 @@ pub(crate) fn label_cells(
                     // neighbour into `t`.
                     let d = step * length + s * remaining;
                     let w = alpha * (1.0 - (-d * d / two_sigma_sq).exp());
-                    let n = tri.neighbors[t as usize][i] as usize;
+                    let n = tri.cells[t as usize].neighbors[i] as usize;
                     facet[4 * n + tri.mirror_face(t, i)]
                         .fetch_add((w * FIXED_POINT_SCALE) as u64, Ordering::Relaxed);
                 });
@@ -291,7 +291,7 @@ pub(crate) fn label_cells(
                 return out;
             }
             for (i, slot) in out.iter_mut().enumerate() {
-                let n = tri.neighbors[t][i];
+                let n = tri.cells[t].neighbors[i];
                 if n == NO_TET || (n as usize) < t {
                     continue;
                 }
@@ -314,7 +314,8 @@ pub(crate) fn label_cells(
     for t in 0..num_tets {
         let mut s = source[t].load(Ordering::Relaxed);
         if tri.is_live(t)
-            && tri.tets[t]
+            && tri.cells[t]
+                .vertices
                 .iter()
                 .filter(|&&v| tri.is_bounding_vertex(v))
                 .count()
@@ -334,7 +335,7 @@ pub(crate) fn label_cells(
             continue;
         }
         for i in 0..4 {
-            let n = tri.neighbors[t][i];
+            let n = tri.cells[t].neighbors[i];
             if n == NO_TET || (n as usize) < t {
                 continue;
             }
@@ -366,13 +367,13 @@ pub(crate) fn label_cells(
 /// The facets between inside and outside cells, counter-clockwise seen from the outside cell, without
 /// those that touch a bounding vertex.
 pub(crate) fn surface_facets(tri: &Tetrahedralization, inside: &[bool]) -> Vec<[u32; 3]> {
-    (0..tri.tets.len())
+    (0..tri.cells.len())
         .into_par_iter()
         .filter(|&t| inside[t])
         .flat_map_iter(|t| {
-            let v = tri.tets[t];
+            let v = tri.cells[t].vertices;
             (0..4).filter_map(move |i| {
-                let n = tri.neighbors[t][i];
+                let n = tri.cells[t].neighbors[i];
                 if n == NO_TET || inside[n as usize] {
                     return None;
                 }

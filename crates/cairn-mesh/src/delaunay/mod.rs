@@ -479,13 +479,13 @@ fn vertex_normals(positions: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
 /// The `fraction` quantile of the lengths of the Delaunay edges between input points (each edge is
 /// seen from several tetrahedra, which weights it by its number of tetrahedra: fine for a scale).
 fn edge_length_percentile(tri: &Tetrahedralization, fraction: f64) -> f64 {
-    let stride = (tri.tets.len() / 200_000).max(1);
+    let stride = (tri.cells.len() / 200_000).max(1);
     let mut lengths = Vec::new();
-    for t in (0..tri.tets.len()).step_by(stride) {
+    for t in (0..tri.cells.len()).step_by(stride) {
         if !tri.is_live(t) {
             continue;
         }
-        let v = tri.tets[t];
+        let v = tri.cells[t].vertices;
         for i in 0..4 {
             for j in i + 1..4 {
                 if tri.is_bounding_vertex(v[i]) || tri.is_bounding_vertex(v[j]) {

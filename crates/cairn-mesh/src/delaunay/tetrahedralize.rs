@@ -22,6 +22,19 @@ use robust::{Coord3D, insphere, orient3d};
 /// No tetrahedron: the outside of the bounding tetrahedron, or a deleted slot.
 pub(crate) const NO_TET: u32 = u32::MAX;
 
+/// One tetrahedron: its vertices and, across face `i` (opposite vertex `i`), its neighbours. Kept
+/// together (32 bytes) because every step of the insertion and of the walks reads both.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Cell {
+    pub vertices: [u32; 4],
+    pub neighbors: [u32; 4],
+}
+
+const DEAD_CELL: Cell = Cell {
+    vertices: [NO_TET; 4],
+    neighbors: [NO_TET; 4],
+};
+
 /// What a point's insertion did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Inserted {
@@ -37,9 +50,8 @@ pub(crate) struct Tetrahedralization {
     pub points: Vec<[f64; 3]>,
     /// Index of the first bounding vertex (= the number of input points).
     pub first_bounding_vertex: u32,
-    /// Per tetrahedron its vertices; a deleted one has `NO_TET` as its first vertex.
-    pub tets: Vec<[u32; 4]>,
-    pub neighbors: Vec<[u32; 4]>,
+    /// The tetrahedra; a deleted one has `NO_TET` as its first vertex.
+    pub cells: Vec<Cell>,
     free_slots: Vec<u32>,
     // Insertion scratch, allocated once.
     marks: Vec<u32>,
@@ -136,8 +148,10 @@ impl Tetrahedralization {
         Tetrahedralization {
             points: all,
             first_bounding_vertex: b,
-            tets: vec![first],
-            neighbors: vec![[NO_TET; 4]],
+            cells: vec![Cell {
+                vertices: first,
+                neighbors: [NO_TET; 4],
+            }],
             free_slots: Vec::new(),
             marks: vec![0],
             stamp: 0,
@@ -184,7 +198,7 @@ impl Tetrahedralization {
 
     #[inline]
     pub fn is_live(&self, t: usize) -> bool {
-        self.tets[t][0] != NO_TET
+        self.cells[t].vertices[0] != NO_TET
     }
 
     #[inline]
@@ -193,7 +207,7 @@ impl Tetrahedralization {
     }
 
     pub fn num_live(&self) -> usize {
-        self.tets.len() - self.free_slots.len()
+        self.cells.len() - self.free_slots.len()
     }
 
     /// The tetrahedron containing `q` (closed), found by a visibility walk from `start`; `None` when
@@ -203,11 +217,11 @@ impl Tetrahedralization {
         let mut t = start;
         let mut previous = NO_TET;
         'walk: loop {
-            let v = self.tets[t as usize];
+            let v = self.cells[t as usize].vertices;
             let offset = (next_random(random_state) & 3) as usize;
             for k in 0..4 {
                 let i = (k + offset) & 3;
-                let n = self.neighbors[t as usize][i];
+                let n = self.cells[t as usize].neighbors[i];
                 // The face just crossed has `q` on this side.
                 if previous != NO_TET && n == previous {
                     continue;
@@ -234,7 +248,7 @@ impl Tetrahedralization {
 
     #[inline]
     fn in_sphere(&self, t: u32, q: &[f64; 3]) -> bool {
-        let v = self.tets[t as usize];
+        let v = self.cells[t as usize].vertices;
         let p = &self.points;
         insphere(
             coord(&p[v[0] as usize]),
@@ -248,11 +262,11 @@ impl Tetrahedralization {
     /// Inserts vertex `vertex` (an index into `points`), locating it from `hint`.
     pub fn insert(&mut self, vertex: u32, hint: u32) -> Inserted {
         let q = self.points[vertex as usize];
-        let start = if (hint as usize) < self.tets.len() && self.is_live(hint as usize) {
+        let start = if (hint as usize) < self.cells.len() && self.is_live(hint as usize) {
             hint
         } else {
             // Any live tetrahedron will do.
-            (0..self.tets.len() as u32)
+            (0..self.cells.len() as u32)
                 .find(|&t| self.is_live(t as usize))
                 .unwrap_or(0)
         };
@@ -264,7 +278,7 @@ impl Tetrahedralization {
             debug_assert!(false, "point outside the bounding tetrahedron");
             return Inserted::Duplicate(vertex);
         };
-        for &v in &self.tets[t as usize] {
+        for &v in &self.cells[t as usize].vertices {
             if self.points[v as usize] == q {
                 return Inserted::Duplicate(v);
             }
@@ -287,7 +301,7 @@ impl Tetrahedralization {
             let c = self.cavity[k];
             k += 1;
             for i in 0..4 {
-                let n = self.neighbors[c as usize][i];
+                let n = self.cells[c as usize].neighbors[i];
                 if n != NO_TET {
                     let m = self.marks[n as usize];
                     if m == in_cavity {
@@ -302,12 +316,13 @@ impl Tetrahedralization {
                         self.marks[n as usize] = not_in_cavity;
                     }
                 }
-                let mut vertices = self.tets[c as usize];
+                let mut vertices = self.cells[c as usize].vertices;
                 vertices[i] = vertex;
                 let outside_face = if n == NO_TET {
                     0
                 } else {
-                    self.neighbors[n as usize]
+                    self.cells[n as usize]
+                        .neighbors
                         .iter()
                         .position(|&x| x == c)
                         .unwrap_or(0) as u8
@@ -329,17 +344,15 @@ impl Tetrahedralization {
             } else if let Some(id) = self.free_slots.pop() {
                 id
             } else {
-                self.tets.push([NO_TET; 4]);
-                self.neighbors.push([NO_TET; 4]);
+                self.cells.push(DEAD_CELL);
                 self.marks.push(0);
-                (self.tets.len() - 1) as u32
+                (self.cells.len() - 1) as u32
             };
             self.new_tets.push(id);
         }
         for j in self.boundary.len()..self.cavity.len() {
             let id = self.cavity[j];
-            self.tets[id as usize] = [NO_TET; 4];
-            self.neighbors[id as usize] = [NO_TET; 4];
+            self.cells[id as usize] = DEAD_CELL;
             self.free_slots.push(id);
         }
 
@@ -353,12 +366,12 @@ impl Tetrahedralization {
             let facet = self.boundary[j];
             let id = self.new_tets[j];
             let i = facet.face as usize;
-            self.tets[id as usize] = facet.vertices;
+            self.cells[id as usize].vertices = facet.vertices;
             let mut nb = [NO_TET; 4];
             nb[i] = facet.outside;
-            self.neighbors[id as usize] = nb;
+            self.cells[id as usize].neighbors = nb;
             if facet.outside != NO_TET {
-                self.neighbors[facet.outside as usize][facet.outside_face as usize] = id;
+                self.cells[facet.outside as usize].neighbors[facet.outside_face as usize] = id;
             }
             // The three faces through the new vertex pair up with the other new tetrahedra across the
             // edge of the boundary facet that they contain.
@@ -384,8 +397,8 @@ impl Tetrahedralization {
                         break;
                     }
                     if entry.0 == key {
-                        self.neighbors[id as usize][f] = entry.1;
-                        self.neighbors[entry.1 as usize][entry.2 as usize] = id;
+                        self.cells[id as usize].neighbors[f] = entry.1;
+                        self.cells[entry.1 as usize].neighbors[entry.2 as usize] = id;
                         break;
                     }
                     slot = (slot + 1) & mask;
@@ -403,10 +416,11 @@ impl Tetrahedralization {
     /// `vertex_rank`) and drops the deleted slots, so that tetrahedra close in space are close in
     /// memory for the ray walks and the max-flow, which are bound by memory latency.
     pub fn sort_tets(&mut self, vertex_rank: &[u32]) {
-        let mut keys: Vec<(u32, u32)> = (0..self.tets.len())
+        let mut keys: Vec<(u32, u32)> = (0..self.cells.len())
             .filter(|&t| self.is_live(t))
             .map(|t| {
-                let rank = self.tets[t]
+                let rank = self.cells[t]
+                    .vertices
                     .iter()
                     .map(|&v| vertex_rank.get(v as usize).copied().unwrap_or(u32::MAX))
                     .min()
@@ -415,36 +429,38 @@ impl Tetrahedralization {
             })
             .collect();
         keys.sort_unstable();
-        let mut new_index = vec![NO_TET; self.tets.len()];
+        let mut new_index = vec![NO_TET; self.cells.len()];
         for (k, &(_, t)) in keys.iter().enumerate() {
             new_index[t as usize] = k as u32;
         }
-        let tets: Vec<[u32; 4]> = keys.iter().map(|&(_, t)| self.tets[t as usize]).collect();
-        let neighbors: Vec<[u32; 4]> = keys
+        let cells: Vec<Cell> = keys
             .iter()
             .map(|&(_, t)| {
-                self.neighbors[t as usize].map(|n| {
-                    if n == NO_TET {
-                        NO_TET
-                    } else {
-                        new_index[n as usize]
-                    }
-                })
+                let cell = self.cells[t as usize];
+                Cell {
+                    vertices: cell.vertices,
+                    neighbors: cell.neighbors.map(|n| {
+                        if n == NO_TET {
+                            NO_TET
+                        } else {
+                            new_index[n as usize]
+                        }
+                    }),
+                }
             })
             .collect();
-        self.marks = vec![0; tets.len()];
+        self.marks = vec![0; cells.len()];
         self.stamp = 0;
-        self.tets = tets;
-        self.neighbors = neighbors;
+        self.cells = cells;
         self.free_slots.clear();
     }
 
     /// Per vertex, one live tetrahedron incident to it (`NO_TET` for a vertex that was not inserted).
     pub fn vertex_tets(&self) -> Vec<u32> {
         let mut out = vec![NO_TET; self.points.len()];
-        for (t, v) in self.tets.iter().enumerate() {
-            if v[0] != NO_TET {
-                for &x in v {
+        for (t, cell) in self.cells.iter().enumerate() {
+            if cell.vertices[0] != NO_TET {
+                for &x in &cell.vertices {
                     out[x as usize] = t as u32;
                 }
             }
@@ -455,8 +471,8 @@ impl Tetrahedralization {
     /// The index of `t`'s face in its neighbour across face `i`.
     #[inline]
     pub fn mirror_face(&self, t: u32, i: usize) -> usize {
-        let n = self.neighbors[t as usize][i] as usize;
-        let nb = &self.neighbors[n];
+        let n = self.cells[t as usize].neighbors[i] as usize;
+        let nb = &self.cells[n].neighbors;
         if nb[0] == t {
             0
         } else if nb[1] == t {
@@ -588,7 +604,7 @@ mod tests {
     }
 
     fn volume(tri: &Tetrahedralization, t: usize) -> f64 {
-        let v = tri.tets[t].map(|i| tri.points[i as usize]);
+        let v = tri.cells[t].vertices.map(|i| tri.points[i as usize]);
         let d = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
         let (a, b, c) = (d(v[1], v[0]), d(v[2], v[0]), d(v[3], v[0]));
         let det = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
@@ -599,14 +615,14 @@ mod tests {
     /// Every structural invariant: orientation, neighbour symmetry with shared faces, Euler
     /// characteristic of a ball, volume of the bounding tetrahedron.
     fn check_structure(tri: &Tetrahedralization) {
-        let live: Vec<usize> = (0..tri.tets.len()).filter(|&t| tri.is_live(t)).collect();
+        let live: Vec<usize> = (0..tri.cells.len()).filter(|&t| tri.is_live(t)).collect();
         assert_eq!(live.len(), tri.num_live());
         let mut faces = 0usize;
         let mut edges = std::collections::HashSet::new();
         let mut vertices = std::collections::HashSet::new();
         let mut total_volume = 0.0;
         for &t in &live {
-            let v = tri.tets[t];
+            let v = tri.cells[t].vertices;
             let p = v.map(|i| &tri.points[i as usize]);
             assert!(
                 orient(p[0], p[1], p[2], p[3]) > 0.0,
@@ -618,7 +634,7 @@ mod tests {
                 for j in i + 1..4 {
                     edges.insert((v[i].min(v[j]), v[i].max(v[j])));
                 }
-                let n = tri.neighbors[t][i];
+                let n = tri.cells[t].neighbors[i];
                 if n == NO_TET {
                     faces += 2; // counted once here, boundary faces are single
                     continue;
@@ -626,9 +642,9 @@ mod tests {
                 faces += 1;
                 assert!(tri.is_live(n as usize));
                 let k = tri.mirror_face(t as u32, i);
-                assert_eq!(tri.neighbors[n as usize][k], t as u32);
+                assert_eq!(tri.cells[n as usize].neighbors[k], t as u32);
                 let mut a: Vec<u32> = (0..4).filter(|&j| j != i).map(|j| v[j]).collect();
-                let nv = tri.tets[n as usize];
+                let nv = tri.cells[n as usize].vertices;
                 let mut b: Vec<u32> = (0..4).filter(|&j| j != k).map(|j| nv[j]).collect();
                 a.sort_unstable();
                 b.sort_unstable();
@@ -640,7 +656,10 @@ mod tests {
         assert_eq!(euler, 1, "a triangulated ball has V - E + F - T = 1");
         let b = tri.first_bounding_vertex as usize;
         let bounding = Tetrahedralization {
-            tets: vec![[b as u32, b as u32 + 1, b as u32 + 2, b as u32 + 3]],
+            cells: vec![Cell {
+                vertices: [b as u32, b as u32 + 1, b as u32 + 2, b as u32 + 3],
+                neighbors: [NO_TET; 4],
+            }],
             ..tri.clone()
         };
         let expected = volume(&bounding, 0);
@@ -651,7 +670,7 @@ mod tests {
     }
 
     fn check_empty_spheres(tri: &Tetrahedralization, vertex_of_point: &[u32]) {
-        for t in 0..tri.tets.len() {
+        for t in 0..tri.cells.len() {
             if !tri.is_live(t) {
                 continue;
             }
@@ -724,8 +743,14 @@ mod tests {
         check_structure(&tri);
         check_empty_spheres(&tri, &vertex_of_point);
         // The tetrahedra with input vertices only fill the grid's cube (the convex hull).
-        let inner: f64 = (0..tri.tets.len())
-            .filter(|&t| tri.is_live(t) && tri.tets[t].iter().all(|&v| !tri.is_bounding_vertex(v)))
+        let inner: f64 = (0..tri.cells.len())
+            .filter(|&t| {
+                tri.is_live(t)
+                    && tri.cells[t]
+                        .vertices
+                        .iter()
+                        .all(|&v| !tri.is_bounding_vertex(v))
+            })
             .map(|t| volume(&tri, t))
             .sum();
         let cube = 1.75f64.powi(3);
