@@ -7,7 +7,14 @@
 //! 3. label every tetrahedron inside or outside by a minimum s-t cut of a graph whose weights come from
 //!    the rays camera → point (free space in front of a seen point, matter just behind it) and from a
 //!    surface-quality term ([`labatut`], [`crate::maxflow`]);
-//! 4. the surface is the set of facets between inside and outside cells, oriented toward the outside.
+//! 4. the surface is the set of facets between inside and outside cells, oriented toward the outside;
+//!    faces touching the bounding tetrahedron or with an overlong edge are dropped, and so are small
+//!    connected pieces.
+//!
+//! Not done: Jancosek & Pajdla's weakly-supported surfaces, OpenMVS's image-space point merging (a 3-D
+//! grid stands in for it), repair of non-manifold vertices or edges (the cut's surface is the
+//! boundary of a set of cells, so every edge has an even number of faces, but an edge or vertex may
+//! be shared by two sheets).
 
 mod labatut;
 mod tetrahedralize;
@@ -22,8 +29,8 @@ use tetrahedralize::Tetrahedralization;
 /// Options of [`delaunay_mesh`]. Defaults follow COLMAP's `DelaunayMeshing` options where they exist.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DelaunayOptions {
-    /// Points closer than this (world units) to an already kept point are merged into it before the
-    /// tetrahedralisation: its visibility list is added to the kept point's. The cloud is visited in
+    /// Points closer than this (world units) to an already kept point are not inserted in the
+    /// tetrahedralisation (their rays are still cast, to their own position). The cloud is visited in
     /// its order and a point is compared with the kept points of the 27 grid cells (of this size)
     /// around it, a simple 3-D stand-in for OpenMVS's merging of points that project within a few
     /// pixels. 0 keeps all points (exact duplicates are always merged). Default 0.
@@ -35,8 +42,10 @@ pub struct DelaunayOptions {
     /// multiple of the 25th percentile of the Delaunay edge lengths (COLMAP's `distance_sigma_factor`).
     /// Larger: smoother surface, more tolerant of noise. Default 1.
     pub distance_sigma_factor: f64,
-    /// Weight of Labatut's surface-quality term on every facet (COLMAP's `quality_regularization`).
-    /// Larger: smoother surface. Default 1.
+    /// Weight of Labatut's surface-quality term on every facet (COLMAP's `quality_regularization`),
+    /// in units of the mean weight of one ray (unlike COLMAP, whose unit is a ray of weight 1): a
+    /// facet whose circumspheres cut it at right angles costs this many average rays. Larger: smoother
+    /// surface through fewer of the points. Default 1.
     pub quality_regularization: f64,
     /// Faces with an edge longer than this times the median edge length of the surface are dropped
     /// (COLMAP's `max_side_length_factor`); 0 keeps all. Default 25.
@@ -113,7 +122,9 @@ pub struct DelaunayTimes {
     pub tetrahedralization_s: f64,
     /// Walking the rays and summing their weights.
     pub visibility_s: f64,
-    /// Building the graph and its max-flow.
+    /// Building the graph (quality terms, edges).
+    pub graph_s: f64,
+    /// The max-flow.
     pub graph_cut_s: f64,
     /// Extracting, filtering and re-indexing the surface.
     pub surface_s: f64,
@@ -147,7 +158,8 @@ pub struct DelaunayReport {
 ///
 /// `visibility[i]` lists indices into `camera_centers` of the images that saw point i (COLMAP's
 /// `fused.ply.vis`). `colors`, when given, is as long as `positions` and colours the vertices. Faces are
-/// counter-clockwise seen from free space (the side the cameras saw). The vertices are input points.
+/// counter-clockwise seen from free space (the side the cameras saw); the vertices are input points,
+/// with area-weighted normals.
 pub fn delaunay_mesh(
     positions: &[[f64; 3]],
     colors: Option<&[[u8; 3]]>,
@@ -240,13 +252,14 @@ fn check_input(
     Ok(())
 }
 
-/// The indices of the points that are kept: a point closer than `distance` to an earlier kept one is
-/// dropped.
-fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
+/// The indices of the points that are kept (a point closer than `distance` to an earlier kept one is
+/// dropped) and, per point, the index in that list of the kept point that represents it.
+fn thin(positions: &[[f64; 3]], distance: f64) -> (Vec<u32>, Vec<u32>) {
     let n = positions.len();
     if distance <= 0.0 {
-        return (0..n as u32).collect();
+        return ((0..n as u32).collect(), (0..n as u32).collect());
     }
+    let mut representative = vec![0u32; n];
     let cell = |p: &[f64; 3]| {
         [
             (p[0] / distance).floor() as i64,
@@ -259,7 +272,7 @@ fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
     let distance_sq = distance * distance;
     for (i, p) in positions.iter().enumerate() {
         let c = cell(p);
-        let mut found = false;
+        let mut found = None;
         'search: for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
@@ -270,7 +283,7 @@ fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
                                 + (p[1] - q[1]).powi(2)
                                 + (p[2] - q[2]).powi(2);
                             if d < distance_sq {
-                                found = true;
+                                found = Some(representative[k as usize]);
                                 break 'search;
                             }
                         }
@@ -278,12 +291,16 @@ fn thin(positions: &[[f64; 3]], distance: f64) -> Vec<u32> {
                 }
             }
         }
-        if !found {
-            kept.push(i as u32);
-            grid.entry(c).or_default().push(i as u32);
+        match found {
+            Some(r) => representative[i] = r,
+            None => {
+                representative[i] = kept.len() as u32;
+                kept.push(i as u32);
+                grid.entry(c).or_default().push(i as u32);
+            }
         }
     }
-    kept
+    (kept, representative)
 }
 
 fn run(
@@ -300,20 +317,43 @@ fn run(
     };
 
     let started = Instant::now();
-    let kept = thin(positions, options.min_point_distance);
-    let kept_positions: Vec<[f64; 3]> = kept.iter().map(|&i| positions[i as usize]).collect();
+    let (thinned, thinned_representative) = thin(positions, options.min_point_distance);
     report.times_s.thinning_s = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
+    // The vertices are stored in insertion (BRIO) order, so that the points of neighbouring
+    // tetrahedra are close in memory: the insertion is bound by memory latency.
+    let thinned_positions: Vec<[f64; 3]> = thinned.iter().map(|&i| positions[i as usize]).collect();
+    let order = tetrahedralize::brio_order(&thinned_positions, options.seed);
+    let mut position_in_order = vec![0u32; thinned.len()];
+    for (k, &j) in order.iter().enumerate() {
+        position_in_order[j as usize] = k as u32;
+    }
+    let kept: Vec<u32> = order.iter().map(|&j| thinned[j as usize]).collect();
+    let representative: Vec<u32> = thinned_representative
+        .iter()
+        .map(|&j| position_in_order[j as usize])
+        .collect();
+    drop(thinned_positions);
+    let kept_positions: Vec<[f64; 3]> = kept.iter().map(|&i| positions[i as usize]).collect();
     let mut tri = Tetrahedralization::new(&kept_positions, camera_centers);
-    let vertex_of_kept = tri.insert_all(options.seed);
+    let vertex_of_kept = tri.insert_in_order();
+    let mut vertex_rank = vec![u32::MAX; kept_positions.len()];
+    for (rank, &v) in tetrahedralize::morton_order(&kept_positions)
+        .iter()
+        .enumerate()
+    {
+        vertex_rank[v as usize] = rank as u32;
+    }
+    tri.sort_tets(&vertex_rank);
     report.times_s.tetrahedralization_s = started.elapsed().as_secs_f64();
 
-    // Per input point, the vertex at its exact position (itself, or the copy inserted first), if any.
-    let mut point_vertex = vec![labatut::NO_VERTEX; positions.len()];
-    for (k, &i) in kept.iter().enumerate() {
-        point_vertex[i as usize] = vertex_of_kept[k];
-    }
+    // Per input point, the vertex that represents it: itself, the copy inserted first, or the kept
+    // point it was merged into.
+    let point_vertex: Vec<u32> = representative
+        .iter()
+        .map(|&k| vertex_of_kept[k as usize])
+        .collect();
     let distinct = vertex_of_kept
         .iter()
         .enumerate()
@@ -348,6 +388,7 @@ fn run(
     report.rays = cut.rays;
     report.cut_capacity = cut.flow;
     report.times_s.visibility_s = cut.visibility_s;
+    report.times_s.graph_s = cut.graph_s;
     report.times_s.graph_cut_s = cut.cut_s;
 
     let started = Instant::now();
@@ -382,6 +423,7 @@ fn run(
             *v = *slot;
         }
     }
+    let normals = vertex_normals(&mesh_positions, &faces);
     report.faces = faces.len();
     report.vertices = mesh_positions.len();
     report.times_s.surface_s = started.elapsed().as_secs_f64();
@@ -389,7 +431,7 @@ fn run(
     Ok((
         TriangleMesh {
             positions: mesh_positions,
-            normals: None,
+            normals: Some(normals),
             colors: mesh_colors,
             faces,
         },
@@ -397,16 +439,53 @@ fn run(
     ))
 }
 
+/// Area-weighted unit vertex normals of counter-clockwise faces (zero for an isolated vertex).
+fn vertex_normals(positions: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
+    let mut sums = vec![[0.0f64; 3]; positions.len()];
+    for f in faces {
+        let [a, b, c] = f.map(|i| positions[i as usize]);
+        let (u, v) = (
+            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+        );
+        // The cross product's length is twice the area: the sum is area-weighted.
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &i in f {
+            for k in 0..3 {
+                sums[i as usize][k] += n[k];
+            }
+        }
+    }
+    sums.iter()
+        .map(|s| {
+            let length = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            if length > 0.0 {
+                [
+                    (s[0] / length) as f32,
+                    (s[1] / length) as f32,
+                    (s[2] / length) as f32,
+                ]
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect()
+}
+
 /// The `fraction` quantile of the lengths of the Delaunay edges between input points (each edge is
 /// seen from several tetrahedra, which weights it by its number of tetrahedra: fine for a scale).
 fn edge_length_percentile(tri: &Tetrahedralization, fraction: f64) -> f64 {
-    let stride = (tri.tets.len() / 200_000).max(1);
+    let stride = (tri.cells.len() / 200_000).max(1);
     let mut lengths = Vec::new();
-    for t in (0..tri.tets.len()).step_by(stride) {
+    for t in (0..tri.cells.len()).step_by(stride) {
         if !tri.is_live(t) {
             continue;
         }
-        let v = tri.tets[t];
+        let v = tri.cells[t].vertices;
         for i in 0..4 {
             for j in i + 1..4 {
                 if tri.is_bounding_vertex(v[i]) || tri.is_bounding_vertex(v[j]) {

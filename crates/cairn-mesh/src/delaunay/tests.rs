@@ -182,6 +182,21 @@ fn a_sphere_seen_by_eight_cameras_gives_a_closed_outward_surface_on_it() {
         "{outward} of {} faces point outward",
         mesh.faces.len()
     );
+    let normals = mesh.normals.as_ref().expect("normals");
+    let radial = mesh
+        .positions
+        .iter()
+        .zip(normals)
+        .filter(|(p, n)| {
+            let r = sub(p, &CENTER);
+            dot(&r, &n.map(f64::from)) > 0.9 * dot(&r, &r).sqrt()
+        })
+        .count();
+    assert!(
+        radial as f64 >= 0.98 * normals.len() as f64,
+        "{radial} of {} vertex normals within 25 degrees of the radius",
+        normals.len()
+    );
 
     // Watertight: every edge is shared by exactly two faces, once in each direction.
     let mut directed: Vec<(u32, u32)> = mesh
@@ -198,6 +213,176 @@ fn a_sphere_seen_by_eight_cameras_gives_a_closed_outward_surface_on_it() {
         unmatched as f64 <= 0.001 * directed.len() as f64,
         "{unmatched} of {} half-edges have no opposite",
         directed.len()
+    );
+}
+
+/// An open scene, as a facade or a ground: a square ground patch with a box on it, seen from a ring of
+/// cameras above. The matter behind the ground is outside the points' convex hull.
+#[test]
+fn a_box_on_the_ground_seen_from_above_is_reconstructed() {
+    let mut rng = SplitMix(31);
+    let cameras: Vec<[f64; 3]> = (0..10)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 10.0;
+            [2.5 * a.cos(), 2.5 * a.sin(), 1.5]
+        })
+        .collect();
+    // Surface samples with their true normals: the ground outside the box and the box's 5 faces.
+    let sample = |rng: &mut SplitMix| -> ([f64; 3], [f64; 3]) {
+        loop {
+            let face = rng.next() % 7;
+            let (u, v) = (rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0);
+            let (p, n) = match face {
+                0..=1 => ([u, v, 0.0], [0.0, 0.0, 1.0]),
+                2 => ([0.3 * u, 0.3 * v, 0.4], [0.0, 0.0, 1.0]),
+                3 => ([0.3, 0.3 * u, 0.2 + 0.2 * v], [1.0, 0.0, 0.0]),
+                4 => ([-0.3, 0.3 * u, 0.2 + 0.2 * v], [-1.0, 0.0, 0.0]),
+                5 => ([0.3 * u, 0.3, 0.2 + 0.2 * v], [0.0, 1.0, 0.0]),
+                _ => ([0.3 * u, -0.3, 0.2 + 0.2 * v], [0.0, -1.0, 0.0]),
+            };
+            if face <= 1 && p[0].abs() < 0.3 && p[1].abs() < 0.3 {
+                continue;
+            }
+            return (p, n);
+        }
+    };
+    let mut positions = Vec::new();
+    let mut normals = Vec::new();
+    let mut visibility = Vec::new();
+    for _ in 0..30_000 {
+        let (p, n) = sample(&mut rng);
+        // The ground is exactly flat (a hull facet with nothing of the cloud behind it), the box noisy.
+        let mut noisy = [p[0], p[1], p[2]].map(|x| x + 0.001 * rng.gaussian());
+        if p[2] == 0.0 {
+            noisy[2] = 0.0;
+        }
+        let seen: Vec<u32> = cameras
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| {
+                let to_camera = sub(c, &p);
+                dot(&to_camera, &n) > 0.1 * dot(&to_camera, &to_camera).sqrt()
+            })
+            .map(|(i, _)| i as u32)
+            .collect();
+        if seen.is_empty() {
+            continue;
+        }
+        positions.push(noisy);
+        normals.push(n);
+        visibility.push(seen);
+    }
+    let (mesh, report) = delaunay_mesh(
+        &positions,
+        None,
+        &visibility,
+        &cameras,
+        &DelaunayOptions::default(),
+    )
+    .expect("mesh");
+    mesh.check().expect("consistent mesh");
+    // Coverage: true surface samples (away from the patch's border) have a mesh face nearby.
+    let centroids: Vec<([f64; 3], [f64; 3])> = mesh
+        .faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| mesh.positions[i as usize]);
+            (
+                [
+                    (a[0] + b[0] + c[0]) / 3.0,
+                    (a[1] + b[1] + c[1]) / 3.0,
+                    (a[2] + b[2] + c[2]) / 3.0,
+                ],
+                cross(&sub(&b, &a), &sub(&c, &a)),
+            )
+        })
+        .collect();
+    let mut covered = 0;
+    let mut tested = 0;
+    let mut check_rng = SplitMix(77);
+    while tested < 1000 {
+        let (p, _) = sample(&mut check_rng);
+        if p[0].abs() > 0.9 || p[1].abs() > 0.9 {
+            continue;
+        }
+        tested += 1;
+        if centroids.iter().any(|(c, _)| {
+            let d = sub(c, &p);
+            dot(&d, &d) < 0.03 * 0.03
+        }) {
+            covered += 1;
+        }
+    }
+    assert!(
+        covered >= 950,
+        "{covered} of 1000 surface samples have a face within 0.03; {report:?}"
+    );
+    // Orientation: faces near a sample face the same way as the true surface there.
+    let mut agree = 0;
+    let mut near = 0;
+    for (c, normal) in &centroids {
+        // The true normal of the closest surface part: the box or the ground.
+        let on_box = c[0].abs() < 0.31 && c[1].abs() < 0.31 && c[2] > 0.005;
+        let truth = if !on_box || (c[2] - 0.4).abs() < 0.01 {
+            [0.0, 0.0, 1.0]
+        } else if (c[0].abs() - 0.3).abs() < 0.01 {
+            [c[0].signum(), 0.0, 0.0]
+        } else if (c[1].abs() - 0.3).abs() < 0.01 {
+            [0.0, c[1].signum(), 0.0]
+        } else {
+            continue;
+        };
+        if c[0].abs() > 0.9 || c[1].abs() > 0.9 {
+            continue;
+        }
+        near += 1;
+        if dot(normal, &truth) > 0.0 {
+            agree += 1;
+        }
+    }
+    assert!(
+        agree as f64 >= 0.95 * near as f64,
+        "{agree} of {near} faces face the free side"
+    );
+}
+
+#[test]
+fn outliers_in_free_space_are_carved_away() {
+    let mut scene = sphere_scene(20_000, 0.002, 14);
+    // 2 % outliers scattered between the sphere and the cameras, each claimed by two cameras.
+    let mut rng = SplitMix(15);
+    for _ in 0..400 {
+        let n = rng.unit_vector();
+        let r = RADIUS * (1.1 + 0.8 * rng.uniform());
+        scene.positions.push([
+            CENTER[0] + r * n[0],
+            CENTER[1] + r * n[1],
+            CENTER[2] + r * n[2],
+        ]);
+        scene.colors.push([255, 0, 0]);
+        let a = (rng.next() % 8) as u32;
+        scene
+            .visibility
+            .push(vec![a, (a + 1 + (rng.next() % 7) as u32) % 8]);
+    }
+    let (mesh, report) = delaunay_mesh(
+        &scene.positions,
+        Some(&scene.colors),
+        &scene.visibility,
+        &scene.cameras,
+        &DelaunayOptions::default(),
+    )
+    .expect("mesh");
+    let off = mesh
+        .positions
+        .iter()
+        .filter(|p| (dot(&sub(p, &CENTER), &sub(p, &CENTER)).sqrt() - RADIUS).abs() > 0.01 * RADIUS)
+        .count();
+    assert!(off <= 5, "{off} mesh vertices are outliers; {report:?}");
+    let covered = single_crossing_fraction(&mesh, 1000, 7);
+    assert!(
+        covered >= 0.98,
+        "only {covered} of the rays cross the surface exactly once"
     );
 }
 
@@ -261,6 +446,44 @@ fn the_same_input_gives_the_same_mesh_with_any_thread_count() {
         .0
     };
     assert_eq!(mesh_with(1), mesh_with(2));
+}
+
+#[test]
+fn degenerate_clouds_give_a_result_not_a_panic() {
+    let cameras = [[0.5, 0.5, 3.0], [0.2, 0.1, 2.0]];
+    // A flat grid seen from above (every point co-planar, many co-circular), then points on a line.
+    let mut grid = Vec::new();
+    for i in 0..30 {
+        for j in 0..30 {
+            grid.push([i as f64 / 29.0, j as f64 / 29.0, 0.0]);
+        }
+    }
+    let line: Vec<[f64; 3]> = (0..50).map(|i| [i as f64, 2.0 * i as f64, 0.5]).collect();
+    for (points, expected_faces) in [(grid, 2 * 29 * 29), (line, 0)] {
+        let visibility = vec![vec![0u32, 1]; points.len()];
+        let options = DelaunayOptions {
+            min_component_faces: 0,
+            ..Default::default()
+        };
+        let (mesh, _) =
+            delaunay_mesh(&points, None, &visibility, &cameras, &options).expect("mesh");
+        mesh.check().expect("consistent mesh");
+        // The flat grid is a hull facet with nothing behind it: still reconstructed, facing the cameras.
+        assert!(
+            mesh.faces.len() as f64 >= 0.95 * expected_faces as f64
+                && mesh.faces.len() <= expected_faces,
+            "{} faces, {expected_faces} expected",
+            mesh.faces.len()
+        );
+        for f in &mesh.faces {
+            let [a, b, c] = f.map(|i| mesh.positions[i as usize]);
+            assert!(
+                cross(&sub(&b, &a), &sub(&c, &a))[2] > 0.0,
+                "a face looks down"
+            );
+        }
+        assert!(mesh.positions.iter().all(|p| points.contains(p)));
+    }
 }
 
 #[test]
@@ -365,7 +588,16 @@ fn bad_input_is_an_error_not_a_panic() {
 #[test]
 #[ignore]
 fn timing_on_large_spheres() {
-    for (points, threads) in [(300_000, 1), (600_000, 1), (600_000, 2)] {
+    let runs: Vec<(usize, usize)> = match std::env::var("CAIRN_TIMING_POINTS") {
+        // "points" or "points,threads"
+        Ok(text) => {
+            let mut parts = text.split(',').map(|s| s.trim().parse::<usize>().ok());
+            let points = parts.next().flatten().unwrap_or(300_000);
+            vec![(points, parts.next().flatten().unwrap_or(1))]
+        }
+        Err(_) => vec![(300_000, 1), (600_000, 1), (600_000, 2)],
+    };
+    for (points, threads) in runs {
         let scene = sphere_scene(points, 0.002, 21);
         let options = DelaunayOptions {
             threads,
