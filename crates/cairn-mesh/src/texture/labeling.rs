@@ -61,7 +61,7 @@ pub(crate) fn label_faces(
 
     let initial: Vec<u16> = (0..num_faces)
         .into_par_iter()
-        .map(|f| argmin_label(cand, f, |_| 0.0))
+        .map(|f| argmin_label(cand, f))
         .collect();
     if potts == 0.0 || options.labeling_iterations == 0 {
         return initial;
@@ -93,18 +93,48 @@ pub(crate) fn label_faces(
     let total = 3 * cand.views.len();
     let mut old = vec![0f32; total];
     let mut new = vec![0f32; total];
+    // The face of each candidate entry, and the entry's index among its face's candidates.
+    let mut owner = vec![(0u32, 0u32); cand.views.len()];
+    for f in 0..num_faces {
+        for (a, e) in cand.range(f).enumerate() {
+            owner[e] = (f as u32, a as u32);
+        }
+    }
+    let mut belief = vec![0f32; cand.views.len()];
     let mut best_labels = initial;
     let mut best_energy = energy(&best_labels);
-    for _ in 0..options.labeling_iterations {
+    let chunks_len: Vec<usize> = (0..num_faces).map(|f| 3 * len(f)).collect();
+    for iteration in 0..=options.labeling_iterations {
+        // Beliefs from the current messages: data cost plus the three incoming messages.
+        belief.par_iter_mut().enumerate().for_each(|(e, b)| {
+            let (f, a) = (owner[e].0 as usize, owner[e].1 as usize);
+            let base = 3 * cand.offsets[f] as usize;
+            let l = len(f);
+            *b = cand.cost[e] + old[base + a] + old[base + l + a] + old[base + 2 * l + a];
+        });
+        if iteration > 0 {
+            let labels: Vec<u16> = (0..num_faces)
+                .into_par_iter()
+                .map(|f| argmin_belief(cand, &belief, f))
+                .collect();
+            let e = energy(&labels);
+            if e < best_energy {
+                best_energy = e;
+                best_labels = labels;
+            }
+        }
+        if iteration == options.labeling_iterations {
+            break;
+        }
         {
             let mut chunks: Vec<&mut [f32]> = Vec::with_capacity(num_faces);
             let mut rest: &mut [f32] = &mut new;
-            for f in 0..num_faces {
-                let (head, tail) = rest.split_at_mut(3 * len(f));
+            for n in chunks_len.iter() {
+                let (head, tail) = rest.split_at_mut(*n);
                 chunks.push(head);
                 rest = tail;
             }
-            let old = &old;
+            let (old, belief) = (&old, &belief);
             chunks.into_par_iter().enumerate().for_each(|(j, out)| {
                 let lj = len(j);
                 if lj == 0 {
@@ -122,29 +152,27 @@ pub(crate) fn label_faces(
                     let li = len(i);
                     let ri = cand.range(i);
                     let skip = back_slot(i, j as u32);
-                    let base_i = 3 * ri.start;
-                    // h_i(l) = D_i(l) + the messages into i from its other neighbours; the message into j
-                    // is min(h_i(l_j), min h_i + potts) over j's labels.
-                    let h = |a: usize| -> f32 {
-                        let mut v = cand.cost[ri.start + a];
-                        for kk in 0..3 {
-                            if kk != skip {
-                                v += old[base_i + kk * li + a];
-                            }
-                        }
-                        v
-                    };
+                    let from_j = 3 * ri.start + skip * li;
+                    // h_i(l) = belief_i(l) minus j's own message into i; the message into j is
+                    // min(h_i(l_j), min h_i + potts) over j's labels. Both label lists are sorted by view,
+                    // so one merge walk pairs them.
+                    let h = |a: usize| belief[ri.start + a] - old[from_j + a];
                     let mut min_h = f32::INFINITY;
                     for a in 0..li {
                         min_h = min_h.min(h(a));
                     }
                     let cap = min_h + potts;
                     let mut min_m = f32::INFINITY;
+                    let mut a = 0;
                     for (b, d) in dst.iter_mut().enumerate() {
                         let view = cand.views[rj.start + b];
-                        let m = match cand.views[ri.clone()].iter().position(|&v| v == view) {
-                            Some(a) => h(a).min(cap),
-                            None => cap,
+                        while a < li && cand.views[ri.start + a] < view {
+                            a += 1;
+                        }
+                        let m = if a < li && cand.views[ri.start + a] == view {
+                            h(a).min(cap)
+                        } else {
+                            cap
                         };
                         *d = m;
                         min_m = min_m.min(m);
@@ -156,32 +184,30 @@ pub(crate) fn label_faces(
             });
         }
         std::mem::swap(&mut old, &mut new);
-        let labels: Vec<u16> = (0..num_faces)
-            .into_par_iter()
-            .map(|f| {
-                let base = 3 * cand.offsets[f] as usize;
-                let l = len(f);
-                argmin_label(cand, f, |a| {
-                    old[base + a] + old[base + l + a] + old[base + 2 * l + a]
-                })
-            })
-            .collect();
-        let e = energy(&labels);
-        if e < best_energy {
-            best_energy = e;
-            best_labels = labels;
-        }
     }
     best_labels
 }
 
-/// The candidate of face `f` with the least data cost plus `extra(candidate index)`; ties to the lower view.
-fn argmin_label(cand: &Candidates, f: usize, extra: impl Fn(usize) -> f32) -> u16 {
+/// The candidate of face `f` with the least belief; ties to the lower view.
+fn argmin_belief(cand: &Candidates, belief: &[f32], f: usize) -> u16 {
+    let mut best = NO_LABEL;
+    let mut best_cost = f32::INFINITY;
+    for e in cand.range(f) {
+        if belief[e] < best_cost {
+            best_cost = belief[e];
+            best = cand.views[e];
+        }
+    }
+    best
+}
+
+/// The candidate of face `f` with the least data cost; ties to the lower view.
+fn argmin_label(cand: &Candidates, f: usize) -> u16 {
     let r = cand.range(f);
     let mut best = NO_LABEL;
     let mut best_cost = f32::INFINITY;
-    for (a, i) in r.enumerate() {
-        let c = cand.cost[i] + extra(a);
+    for i in r {
+        let c = cand.cost[i];
         if c < best_cost {
             best_cost = c;
             best = cand.views[i];

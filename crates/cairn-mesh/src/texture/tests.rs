@@ -456,3 +456,117 @@ fn bad_input_is_an_error() {
     t.check().unwrap();
     assert_eq!(r.faces_without_view, s.mesh.faces.len());
 }
+
+/// A height field of `2 n²` faces over `[-1, 1]²` (a facade with relief), its faces toward −z.
+fn relief_mesh(n: usize) -> TriangleMesh {
+    let mut positions = Vec::with_capacity((n + 1) * (n + 1));
+    for i in 0..=n {
+        for j in 0..=n {
+            let x = -1.0 + 2.0 * j as f64 / n as f64;
+            let y = -1.0 + 2.0 * i as f64 / n as f64;
+            positions.push([x, y, 0.05 * (8.0 * x).sin() * (6.0 * y).cos()]);
+        }
+    }
+    let at = |i: usize, j: usize| (i * (n + 1) + j) as u32;
+    let mut faces = Vec::with_capacity(2 * n * n);
+    for i in 0..n {
+        for j in 0..n {
+            faces.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+            faces.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+        }
+    }
+    TriangleMesh {
+        positions,
+        normals: None,
+        colors: None,
+        faces,
+    }
+}
+
+/// Timing on a mesh of about 1 M faces and ten 1416 × 1064 views (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn timing_million_faces_ten_views() {
+    let mesh = relief_mesh(708);
+    let (w, h) = (1416u32, 1064u32);
+    let cam = Camera::new(
+        CameraId(1),
+        CameraModel::Pinhole,
+        w as u64,
+        h as u64,
+        vec![1200.0, 1200.0, w as f64 / 2.0, h as f64 / 2.0],
+    )
+    .unwrap();
+    let poses: Vec<Rigid3> = (0..10)
+        .map(|i| {
+            let a = (i as f64 / 10.0) * std::f64::consts::TAU;
+            let centre = Vector3::new(0.8 * a.cos(), 0.6 * a.sin(), -3.0);
+            let forward = (-centre).normalize();
+            let down = (Vector3::new(0.0, 1.0, 0.0) - forward * forward.y).normalize();
+            let right = down.cross(&forward);
+            let r = nalgebra::Matrix3::from_rows(&[
+                right.transpose(),
+                down.transpose(),
+                forward.transpose(),
+            ]);
+            Rigid3::from_center(UnitQuaternion::from_matrix(&r), &centre)
+        })
+        .collect();
+    let t = std::time::Instant::now();
+    let photos: Vec<Vec<u8>> = poses
+        .iter()
+        .enumerate()
+        .map(|(v, pose)| {
+            let fb = rasterize(&mesh.positions, &mesh.faces, &cam, pose, w, h).unwrap();
+            let gain = 1.0 + 0.05 * ((v as f64) * 1.7).sin();
+            let mut rgb = vec![0u8; fb.face.len() * 3];
+            for (i, &f) in fb.face.iter().enumerate() {
+                if f == NO_FACE {
+                    continue;
+                }
+                let face = mesh.faces[f as usize];
+                let b = fb.barycentric[i];
+                let wts = [1.0 - b[0] as f64 - b[1] as f64, b[0] as f64, b[1] as f64];
+                let mut p = [0.0; 3];
+                for k in 0..3 {
+                    for (axis, pa) in p.iter_mut().enumerate() {
+                        *pa += wts[k] * mesh.positions[face[k] as usize][axis];
+                    }
+                }
+                let c = pattern(&[p[0] * 3.0, p[1] * 3.0, p[2] * 3.0]);
+                for ch in 0..3 {
+                    rgb[i * 3 + ch] = (c[ch] * gain).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+            rgb
+        })
+        .collect();
+    eprintln!("rendered 10 photos in {:.2} s", t.elapsed().as_secs_f64());
+    let views: Vec<TextureView> = poses
+        .iter()
+        .zip(&photos)
+        .map(|(p, rgb)| TextureView {
+            camera: &cam,
+            cam_from_world: *p,
+            rgb,
+        })
+        .collect();
+    let threads = std::env::var("CAIRN_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    let o = TextureOptions {
+        threads,
+        ..TextureOptions::default()
+    };
+    let t = std::time::Instant::now();
+    let (textured, report) = texture_mesh(&mesh, &views, &o).unwrap();
+    eprintln!(
+        "{} faces, {} views of {w}×{h}, {threads} threads: textured in {:.2} s; {report:?}",
+        mesh.faces.len(),
+        views.len(),
+        t.elapsed().as_secs_f64()
+    );
+    assert!(report.faces_textured > mesh.faces.len() * 9 / 10);
+    textured.check().unwrap();
+}
