@@ -1,6 +1,7 @@
 //! The view labelling: an MRF over the face adjacency graph, data costs from [`super::views`] plus a
 //! Potts cost per edge between different labels, minimised by loopy belief propagation (min-sum) over
-//! each face's candidate views only (Waechter et al. use the same sparse label sets).
+//! each face's candidate views only (Waechter et al. use the same sparse label sets). Messages are updated
+//! in place by sweeps in alternating order; the labelling of least energy seen after a sweep is kept.
 
 use rayon::prelude::*;
 
@@ -90,115 +91,100 @@ pub(crate) fn label_faces(
     };
 
     // Incoming messages of face j, slot k, over j's candidates: `msg[3 off(j) + k len(j) ..][.. len(j)]`.
+    // Incoming messages, updated in place by sequential sweeps over the faces that alternate between
+    // forward and backward order (Gauss-Seidel): a message then crosses the whole mesh in one sweep,
+    // where synchronous (Jacobi) updates move it one face per iteration, far too slow on 1 M faces.
     let total = 3 * cand.views.len();
-    let mut old = vec![0f32; total];
-    let mut new = vec![0f32; total];
-    // The face of each candidate entry, and the entry's index among its face's candidates.
-    let mut owner = vec![(0u32, 0u32); cand.views.len()];
-    for f in 0..num_faces {
-        for (a, e) in cand.range(f).enumerate() {
-            owner[e] = (f as u32, a as u32);
-        }
-    }
-    let mut belief = vec![0f32; cand.views.len()];
+    let mut msgs = vec![0f32; total];
     let mut best_labels = initial;
     let mut best_energy = energy(&best_labels);
-    let chunks_len: Vec<usize> = (0..num_faces).map(|f| 3 * len(f)).collect();
-    for iteration in 0..=options.labeling_iterations {
-        // Beliefs from the current messages: data cost plus the three incoming messages.
-        belief.par_iter_mut().enumerate().for_each(|(e, b)| {
-            let (f, a) = (owner[e].0 as usize, owner[e].1 as usize);
-            let base = 3 * cand.offsets[f] as usize;
-            let l = len(f);
-            *b = cand.cost[e] + old[base + a] + old[base + l + a] + old[base + 2 * l + a];
-        });
-        if iteration > 0 {
-            let labels: Vec<u16> = (0..num_faces)
-                .into_par_iter()
-                .map(|f| argmin_belief(cand, &belief, f))
-                .collect();
-            let e = energy(&labels);
-            if e < best_energy {
-                best_energy = e;
-                best_labels = labels;
+    let mut scratch: Vec<f32> = Vec::new();
+    for sweep in 0..options.labeling_iterations {
+        let forward = sweep % 2 == 0;
+        for step in 0..num_faces {
+            let j = if forward { step } else { num_faces - 1 - step };
+            let lj = len(j);
+            if lj == 0 {
+                continue;
             }
-        }
-        if iteration == options.labeling_iterations {
-            break;
-        }
-        {
-            let mut chunks: Vec<&mut [f32]> = Vec::with_capacity(num_faces);
-            let mut rest: &mut [f32] = &mut new;
-            for n in chunks_len.iter() {
-                let (head, tail) = rest.split_at_mut(*n);
-                chunks.push(head);
-                rest = tail;
-            }
-            let (old, belief) = (&old, &belief);
-            chunks.into_par_iter().enumerate().for_each(|(j, out)| {
-                let lj = len(j);
-                if lj == 0 {
-                    return;
+            let rj = cand.range(j);
+            scratch.clear();
+            scratch.resize(3 * lj, 0.0);
+            for k in 0..3 {
+                let i = adjacency[j][k];
+                if i == NO_FACE || len(i as usize) == 0 {
+                    continue;
                 }
-                let rj = cand.range(j);
-                for k in 0..3 {
-                    let dst = &mut out[k * lj..(k + 1) * lj];
-                    let i = adjacency[j][k];
-                    if i == NO_FACE || len(i as usize) == 0 {
-                        dst.fill(0.0);
-                        continue;
-                    }
-                    let i = i as usize;
-                    let li = len(i);
-                    let ri = cand.range(i);
-                    let skip = back_slot(i, j as u32);
-                    let from_j = 3 * ri.start + skip * li;
-                    // h_i(l) = belief_i(l) minus j's own message into i; the message into j is
-                    // min(h_i(l_j), min h_i + potts) over j's labels. Both label lists are sorted by view,
-                    // so one merge walk pairs them.
-                    let h = |a: usize| belief[ri.start + a] - old[from_j + a];
-                    let mut min_h = f32::INFINITY;
-                    for a in 0..li {
-                        min_h = min_h.min(h(a));
-                    }
-                    let cap = min_h + potts;
-                    let mut min_m = f32::INFINITY;
-                    let mut a = 0;
-                    for (b, d) in dst.iter_mut().enumerate() {
-                        let view = cand.views[rj.start + b];
-                        while a < li && cand.views[ri.start + a] < view {
-                            a += 1;
+                let i = i as usize;
+                let li = len(i);
+                let ri = cand.range(i);
+                let skip = back_slot(i, j as u32);
+                let base_i = 3 * ri.start;
+                // h_i(l) = D_i(l) + the messages into i from its other neighbours; the message into j is
+                // min(h_i(l_j), min h_i + potts) over j's labels. Both label lists are sorted by view, so
+                // one merge walk pairs them.
+                let h = |a: usize| -> f32 {
+                    let mut v = cand.cost[ri.start + a];
+                    for kk in 0..3 {
+                        if kk != skip {
+                            v += msgs[base_i + kk * li + a];
                         }
-                        let m = if a < li && cand.views[ri.start + a] == view {
-                            h(a).min(cap)
-                        } else {
-                            cap
-                        };
-                        *d = m;
-                        min_m = min_m.min(m);
                     }
-                    for d in dst.iter_mut() {
-                        *d -= min_m;
+                    v
+                };
+                let mut min_h = f32::INFINITY;
+                for a in 0..li {
+                    min_h = min_h.min(h(a));
+                }
+                let cap = min_h + potts;
+                let dst = &mut scratch[k * lj..(k + 1) * lj];
+                let mut min_m = f32::INFINITY;
+                let mut a = 0;
+                for (b, d) in dst.iter_mut().enumerate() {
+                    let view = cand.views[rj.start + b];
+                    while a < li && cand.views[ri.start + a] < view {
+                        a += 1;
+                    }
+                    let m = if a < li && cand.views[ri.start + a] == view {
+                        h(a).min(cap)
+                    } else {
+                        cap
+                    };
+                    *d = m;
+                    min_m = min_m.min(m);
+                }
+                for d in dst.iter_mut() {
+                    *d -= min_m;
+                }
+            }
+            msgs[3 * rj.start..3 * rj.end].copy_from_slice(&scratch);
+        }
+        let labels: Vec<u16> = (0..num_faces)
+            .into_par_iter()
+            .map(|f| {
+                let base = 3 * cand.offsets[f] as usize;
+                let l = len(f);
+                let r = cand.range(f);
+                let mut best = NO_LABEL;
+                let mut best_cost = f32::INFINITY;
+                for (a, e) in r.enumerate() {
+                    let c =
+                        cand.cost[e] + msgs[base + a] + msgs[base + l + a] + msgs[base + 2 * l + a];
+                    if c < best_cost {
+                        best_cost = c;
+                        best = cand.views[e];
                     }
                 }
-            });
+                best
+            })
+            .collect();
+        let e = energy(&labels);
+        if e < best_energy {
+            best_energy = e;
+            best_labels = labels;
         }
-        std::mem::swap(&mut old, &mut new);
     }
     best_labels
-}
-
-/// The candidate of face `f` with the least belief; ties to the lower view.
-fn argmin_belief(cand: &Candidates, belief: &[f32], f: usize) -> u16 {
-    let mut best = NO_LABEL;
-    let mut best_cost = f32::INFINITY;
-    for e in cand.range(f) {
-        if belief[e] < best_cost {
-            best_cost = belief[e];
-            best = cand.views[e];
-        }
-    }
-    best
 }
 
 /// The candidate of face `f` with the least data cost; ties to the lower view.

@@ -9,7 +9,8 @@
 //!    or the projected area alone ([`DataTerm::Area`]).
 //! 2. **View labelling** ([`labeling`]): an MRF over the face adjacency graph, data cost
 //!    `1 - quality / best quality of the face` plus a Potts cost `smoothness` per edge between faces of
-//!    different views, minimised by loopy belief propagation (min-sum) over each face's candidate views.
+//!    different views, minimised by loopy belief propagation (min-sum, in-place sweeps) over each face's
+//!    candidate views.
 //!    Faces seen by no view get no label.
 //! 3. **Charts and patches** ([`patches`]): connected faces with the same view form a chart; its projection
 //!    into the view, cut in pieces where it would not fit a page, gives a patch copied from the photo.
@@ -84,7 +85,7 @@ pub struct TextureOptions {
     pub threads: usize,
     /// The data term [`DataTerm::GradientMagnitude`].
     pub data_term: DataTerm,
-    /// Belief propagation sweeps [20].
+    /// Belief propagation sweeps (sequential, alternating forward and backward over the faces) [6].
     pub labeling_iterations: usize,
     /// Conjugate gradient iterations of the levelling solve [400].
     pub leveling_max_iterations: usize,
@@ -104,7 +105,7 @@ impl Default for TextureOptions {
             padding_px: 2,
             threads: 0,
             data_term: DataTerm::GradientMagnitude,
-            labeling_iterations: 20,
+            labeling_iterations: 6,
             leveling_max_iterations: 400,
             none_color: [128, 128, 128],
         }
