@@ -307,61 +307,78 @@ fn solve(
             rhs[j][ch] -= d;
         }
     }
-    let apply = |x: &[[f64; 3]], y: &mut [[f64; 3]]| {
-        y.par_iter_mut().enumerate().for_each(|(r, out)| {
-            let mut acc = [diag[r] * x[r][0], diag[r] * x[r][1], diag[r] * x[r][2]];
-            for k in row_start[r] as usize..row_start[r + 1] as usize {
-                let c = cols[k] as usize;
-                let v = vals[k];
-                acc[0] += v * x[c][0];
-                acc[1] += v * x[c][1];
-                acc[2] += v * x[c][2];
-            }
-            *out = acc;
-        });
-    };
-    let dot = |a: &[[f64; 3]], b: &[[f64; 3]]| -> [f64; 3] {
-        a.par_iter()
-            .zip(b.par_iter())
-            .map(|(p, q)| [p[0] * q[0], p[1] * q[1], p[2] * q[2]])
-            .reduce(|| [0.0; 3], |s, t| [s[0] + t[0], s[1] + t[1], s[2] + t[2]])
-    };
+    // Jacobi-preconditioned conjugate gradients, three right-hand sides at once, with the vector
+    // updates fused into three passes per iteration (memory traffic, not arithmetic, bounds it).
+    let add3 = |s: [f64; 3], t: [f64; 3]| [s[0] + t[0], s[1] + t[1], s[2] + t[2]];
+    let inv_diag: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
     let mut x = vec![[0f64; 3]; ns];
     let mut r = rhs.clone();
-    let precondition = |r: &[[f64; 3]], z: &mut [[f64; 3]]| {
-        z.par_iter_mut().enumerate().for_each(|(i, zi)| {
-            let d = 1.0 / diag[i];
-            *zi = [r[i][0] * d, r[i][1] * d, r[i][2] * d];
-        });
+    let mut p: Vec<[f64; 3]> = r
+        .iter()
+        .zip(&inv_diag)
+        .map(|(ri, d)| [ri[0] * d, ri[1] * d, ri[2] * d])
+        .collect();
+    let mut rz = r
+        .par_iter()
+        .zip(p.par_iter())
+        .map(|(a, b)| [a[0] * b[0], a[1] * b[1], a[2] * b[2]])
+        .reduce(|| [0.0; 3], add3);
+    let b_norm: [f64; 3] = {
+        let s = rhs
+            .par_iter()
+            .map(|a| [a[0] * a[0], a[1] * a[1], a[2] * a[2]])
+            .reduce(|| [0.0; 3], add3);
+        s.map(f64::sqrt)
     };
-    let mut z = vec![[0f64; 3]; ns];
-    precondition(&r, &mut z);
-    let mut p = z.clone();
-    let mut rz = dot(&r, &z);
-    let b_norm = dot(&rhs, &rhs).map(f64::sqrt);
     let mut ap = vec![[0f64; 3]; ns];
     let mut iterations = 0;
     for _ in 0..options.leveling_max_iterations {
-        let rr = dot(&r, &r);
-        if (0..3).all(|ch| rr[ch].sqrt() <= CG_TOLERANCE * b_norm[ch].max(1e-12)) {
-            break;
-        }
         iterations += 1;
-        apply(&p, &mut ap);
-        let pap = dot(&p, &ap);
+        // ap = A p and pᵀ A p.
+        let pap = ap
+            .par_iter_mut()
+            .enumerate()
+            .map(|(row, out)| {
+                let d = diag[row];
+                let pr = p[row];
+                let mut acc = [d * pr[0], d * pr[1], d * pr[2]];
+                for k in row_start[row] as usize..row_start[row + 1] as usize {
+                    let c = cols[k] as usize;
+                    let v = vals[k];
+                    acc[0] += v * p[c][0];
+                    acc[1] += v * p[c][1];
+                    acc[2] += v * p[c][2];
+                }
+                *out = acc;
+                [pr[0] * acc[0], pr[1] * acc[1], pr[2] * acc[2]]
+            })
+            .reduce(|| [0.0; 3], add3);
         let alpha: [f64; 3] =
             std::array::from_fn(|ch| if pap[ch] > 0.0 { rz[ch] / pap[ch] } else { 0.0 });
-        x.par_iter_mut()
+        // x += α p, r −= α A p, and the new rᵀ z and rᵀ r with z = r / diag (z is not stored: it is
+        // recomputed in the p update).
+        let (rz_new, rr) = x
+            .par_iter_mut()
             .zip(r.par_iter_mut())
             .zip(p.par_iter().zip(ap.par_iter()))
-            .for_each(|((xi, ri), (pi, api))| {
+            .zip(inv_diag.par_iter())
+            .map(|(((xi, ri), (pi, api)), &d)| {
+                let mut out = ([0.0; 3], [0.0; 3]);
                 for ch in 0..3 {
                     xi[ch] += alpha[ch] * pi[ch];
                     ri[ch] -= alpha[ch] * api[ch];
+                    out.0[ch] = ri[ch] * ri[ch] * d;
+                    out.1[ch] = ri[ch] * ri[ch];
                 }
-            });
-        precondition(&r, &mut z);
-        let rz_new = dot(&r, &z);
+                out
+            })
+            .reduce(
+                || ([0.0; 3], [0.0; 3]),
+                |a, b| (add3(a.0, b.0), add3(a.1, b.1)),
+            );
+        if (0..3).all(|ch| rr[ch].sqrt() <= CG_TOLERANCE * b_norm[ch].max(1e-12)) {
+            break;
+        }
         let beta: [f64; 3] = std::array::from_fn(|ch| {
             if rz[ch] > 0.0 {
                 rz_new[ch] / rz[ch]
@@ -370,11 +387,13 @@ fn solve(
             }
         });
         rz = rz_new;
-        p.par_iter_mut().zip(z.par_iter()).for_each(|(pi, zi)| {
-            for ch in 0..3 {
-                pi[ch] = zi[ch] + beta[ch] * pi[ch];
-            }
-        });
+        p.par_iter_mut()
+            .zip(r.par_iter().zip(inv_diag.par_iter()))
+            .for_each(|(pi, (ri, &d))| {
+                for ch in 0..3 {
+                    pi[ch] = ri[ch] * d + beta[ch] * pi[ch];
+                }
+            });
     }
     let g = x
         .iter()
