@@ -366,6 +366,31 @@ fn small_pages_cut_charts_and_keep_the_quality() {
 }
 
 #[test]
+fn textured_cube_survives_obj_and_glb() {
+    let s = scene();
+    let v = views(&s);
+    let (textured, _) = texture_mesh(&s.mesh, &v, &options()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("cube.obj");
+    cairn_io::obj::write_obj(&obj, &textured).unwrap();
+    assert_eq!(cairn_io::obj::read_obj(&obj).unwrap(), textured);
+    // GLB stores f32 positions and one index per (position, uv) pair: compare what a viewer shows.
+    let glb = dir.path().join("cube.glb");
+    cairn_io::glb::write_glb(&glb, &textured).unwrap();
+    let back = cairn_io::glb::read_glb(&glb).unwrap();
+    assert_eq!(back.pages, textured.pages);
+    let held_out = look_at_origin(70.0, 32.0, 4.5);
+    let a = render_textured(&textured, &s.camera, &held_out, SIZE, SIZE, [0; 3]).unwrap();
+    let b = render_textured(&back, &s.camera, &held_out, SIZE, SIZE, [0; 3]).unwrap();
+    let differing = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| x.abs_diff(**y) > 1)
+        .count();
+    assert!(differing < a.len() / 1000, "{differing} bytes differ");
+}
+
+#[test]
 fn area_data_term_also_textures() {
     let s = scene();
     let v = views(&s);
