@@ -6,7 +6,8 @@
 //!    is a candidate for a view when it faces the camera (`min_view_cos`), all its corners project inside
 //!    the image and are not occluded. Its quality is Waechter's gradient magnitude integral: the projected
 //!    area times the mean Sobel gradient magnitude over the face's pixels ([`DataTerm::GradientMagnitude`]),
-//!    or the projected area alone ([`DataTerm::Area`]).
+//!    or the projected area alone ([`DataTerm::Area`]). Optionally (`photo_consistency`), views whose
+//!    colour of a face disagrees with the face's dominant colour (mean-shift) are dropped as outliers.
 //! 2. **View labelling** ([`labeling`]): an MRF over the face adjacency graph, data cost
 //!    `1 - quality / best quality of the face` plus a Potts cost `smoothness` per edge between faces of
 //!    different views, minimised by loopy belief propagation (min-sum, in-place sweeps) over each face's
@@ -85,6 +86,11 @@ pub struct TextureOptions {
     pub threads: usize,
     /// The data term [`DataTerm::GradientMagnitude`].
     pub data_term: DataTerm,
+    /// Photo-consistency check [false]: for faces seen by three views or more, drop the views whose mean
+    /// colour of the face is far (> 50 grey levels, RGB distance) from the dominant colour found by
+    /// mean-shift, so that occluders seen by a minority of views (pedestrians) are not painted on the
+    /// surface. Off by default, as in mvs-texturing: it also drops good views under strong exposure changes.
+    pub photo_consistency: bool,
     /// Belief propagation sweeps (sequential, alternating forward and backward over the faces) [6].
     pub labeling_iterations: usize,
     /// Conjugate gradient iterations of the levelling solve [400].
@@ -105,6 +111,7 @@ impl Default for TextureOptions {
             padding_px: 2,
             threads: 0,
             data_term: DataTerm::GradientMagnitude,
+            photo_consistency: false,
             labeling_iterations: 6,
             leveling_max_iterations: 400,
             none_color: [128, 128, 128],

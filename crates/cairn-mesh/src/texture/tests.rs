@@ -391,6 +391,50 @@ fn textured_cube_survives_obj_and_glb() {
 }
 
 #[test]
+fn photo_consistency_keeps_a_passer_by_off_the_texture() {
+    let mut s = scene();
+    // A pure red square (a colour the pattern never takes) in the middle of two photos, as a pedestrian
+    // seen by those two views only (opposite cameras: no side of the cube is seen by both but the top).
+    for v in [0, 4] {
+        let photo = &mut s.photos[v];
+        for r in 76..116 {
+            for c in 76..116 {
+                let i = (r * SIZE as usize + c) * 3;
+                photo[i..i + 3].copy_from_slice(&[255, 0, 0]);
+            }
+        }
+    }
+    let red_pixels = |t: &TexturedMesh| -> usize {
+        t.pages
+            .iter()
+            .map(|p| {
+                p.rgb
+                    .chunks(3)
+                    .filter(|c| c[0] > 230 && c[1] < 40 && c[2] < 40)
+                    .count()
+            })
+            .sum()
+    };
+    let v = views(&s);
+    let (plain, _) = texture_mesh(&s.mesh, &v, &options()).unwrap();
+    let checked = TextureOptions {
+        photo_consistency: true,
+        ..options()
+    };
+    let (clean, report) = texture_mesh(&s.mesh, &v, &checked).unwrap();
+    let (before, after) = (red_pixels(&plain), red_pixels(&clean));
+    eprintln!("red texels: {before} without the check, {after} with it");
+    assert!(
+        before > 200,
+        "the square should reach the texture without the check: {before}"
+    );
+    // Faces wholly under the square lose the two views; faces it only partly covers keep them (their mean
+    // colour stays close enough), so some red remains along its border.
+    assert!(after * 2 < before, "{before} → {after}");
+    assert!(report.faces_without_view < s.mesh.faces.len() / 4);
+}
+
+#[test]
 fn area_data_term_also_textures() {
     let s = scene();
     let v = views(&s);

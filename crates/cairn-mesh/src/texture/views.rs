@@ -4,7 +4,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::{DataTerm, PreparedView, TextureOptions};
-use crate::render::{NO_FACE, rasterize};
+use crate::render::{NO_FACE, rasterize, sample_bilinear};
 use crate::{MeshError, TriangleMesh};
 
 /// A face's candidate views in compressed rows: face `f`'s candidates are `offsets[f] .. offsets[f + 1]`.
@@ -41,15 +41,15 @@ pub(crate) fn candidates(
     options: &TextureOptions,
 ) -> Result<Candidates, MeshError> {
     let num_faces = mesh.faces.len();
-    let per_view: Vec<Vec<(u32, f32)>> = views
+    let per_view: Vec<Vec<Seen>> = views
         .par_iter()
         .map(|v| view_qualities(mesh, v, options))
         .collect::<Result<_, _>>()?;
 
     let mut offsets = vec![0u32; num_faces + 1];
     for list in &per_view {
-        for &(f, _) in list {
-            offsets[f as usize + 1] += 1;
+        for seen in list {
+            offsets[seen.face as usize + 1] += 1;
         }
     }
     for f in 0..num_faces {
@@ -59,16 +59,25 @@ pub(crate) fn candidates(
     let mut fill: Vec<u32> = offsets[..num_faces].to_vec();
     let mut view_ids = vec![0u16; total];
     let mut quality = vec![0f32; total];
+    let mut colour = vec![[0f32; 3]; if options.photo_consistency { total } else { 0 }];
     // Views in order, so each face's candidates are sorted by view (deterministic).
     for (vi, list) in per_view.iter().enumerate() {
-        for &(f, q) in list {
-            let slot = fill[f as usize] as usize;
+        for seen in list {
+            let f = seen.face as usize;
+            let slot = fill[f] as usize;
             view_ids[slot] = vi as u16;
-            quality[slot] = q;
-            fill[f as usize] += 1;
+            quality[slot] = seen.quality;
+            if options.photo_consistency {
+                colour[slot] = seen.colour;
+            }
+            fill[f] += 1;
         }
     }
     drop(per_view);
+    if options.photo_consistency {
+        (offsets, view_ids, quality) =
+            remove_inconsistent_views(&offsets, &view_ids, &quality, &colour);
+    }
     let mut cost = quality;
     // Normalise per face: the best view costs 0, a view half as good 0.5.
     let mut out = Candidates {
@@ -87,12 +96,92 @@ pub(crate) fn candidates(
     Ok(out)
 }
 
+/// Colour distance (RGB, grey levels) of the photo-consistency kernel: views of a face whose mean colour is
+/// further than `2 σ` from the face's dominant colour are dropped.
+const CONSISTENCY_SIGMA: f32 = 25.0;
+
+/// Drops, for every face seen by at least three views, the views whose mean colour of the face lies far
+/// from the dominant colour (mean-shift with a Gaussian kernel from the per-channel median): moving
+/// occluders such as pedestrians, seen by a minority of views, are not painted on the surface.
+fn remove_inconsistent_views(
+    offsets: &[u32],
+    views: &[u16],
+    quality: &[f32],
+    colour: &[[f32; 3]],
+) -> (Vec<u32>, Vec<u16>, Vec<f32>) {
+    let num_faces = offsets.len() - 1;
+    let keep: Vec<bool> = (0..num_faces)
+        .into_par_iter()
+        .flat_map_iter(|f| {
+            let r = offsets[f] as usize..offsets[f + 1] as usize;
+            let c = &colour[r.clone()];
+            let mut keep = vec![true; c.len()];
+            if c.len() >= 3 {
+                let mut mode: [f32; 3] = std::array::from_fn(|ch| {
+                    let mut v: Vec<f32> = c.iter().map(|x| x[ch]).collect();
+                    v.sort_by(f32::total_cmp);
+                    v[v.len() / 2]
+                });
+                let d2 = |a: &[f32; 3], b: &[f32; 3]| {
+                    (0..3)
+                        .map(|ch| (a[ch] - b[ch]) * (a[ch] - b[ch]))
+                        .sum::<f32>()
+                };
+                let two_s2 = 2.0 * CONSISTENCY_SIGMA * CONSISTENCY_SIGMA;
+                for _ in 0..10 {
+                    let mut acc = [0f32; 3];
+                    let mut wsum = 0f32;
+                    for x in c {
+                        let w = (-d2(x, &mode) / two_s2).exp();
+                        wsum += w;
+                        for ch in 0..3 {
+                            acc[ch] += w * x[ch];
+                        }
+                    }
+                    if wsum <= 1e-12 {
+                        break;
+                    }
+                    mode = acc.map(|a| a / wsum);
+                }
+                let limit = 4.0 * CONSISTENCY_SIGMA * CONSISTENCY_SIGMA;
+                for (k, x) in c.iter().enumerate() {
+                    keep[k] = d2(x, &mode) <= limit;
+                }
+                if !keep.iter().any(|&k| k) {
+                    keep.fill(true);
+                }
+            }
+            keep
+        })
+        .collect();
+    let mut new_offsets = vec![0u32; num_faces + 1];
+    let mut new_views = Vec::with_capacity(views.len());
+    let mut new_quality = Vec::with_capacity(views.len());
+    for f in 0..num_faces {
+        for e in offsets[f] as usize..offsets[f + 1] as usize {
+            if keep[e] {
+                new_views.push(views[e]);
+                new_quality.push(quality[e]);
+            }
+        }
+        new_offsets[f + 1] = new_views.len() as u32;
+    }
+    (new_offsets, new_views, new_quality)
+}
+
+/// A face seen by a view: its quality there and its mean colour (when photo-consistency needs it).
+struct Seen {
+    face: u32,
+    quality: f32,
+    colour: [f32; 3],
+}
+
 /// The faces `view` sees and their quality there.
 fn view_qualities(
     mesh: &TriangleMesh,
     view: &PreparedView,
     options: &TextureOptions,
-) -> Result<Vec<(u32, f32)>, MeshError> {
+) -> Result<Vec<Seen>, MeshError> {
     let (w, h) = (view.width, view.height);
     let pose = &view.view.cam_from_world;
     let fb = rasterize(
@@ -129,6 +218,23 @@ fn view_qualities(
             }
         }
     }
+    // Mean colour of each face's pixels, for the photo-consistency check.
+    let mut colour_sum = Vec::new();
+    let mut colour_count = Vec::new();
+    if options.photo_consistency {
+        colour_sum = vec![[0f32; 3]; num_faces];
+        colour_count = vec![0u32; num_faces];
+        let rgb = view.view.rgb;
+        for (i, &f) in fb.face.iter().enumerate() {
+            if f == NO_FACE {
+                continue;
+            }
+            for ch in 0..3 {
+                colour_sum[f as usize][ch] += rgb[i * 3 + ch] as f32;
+            }
+            colour_count[f as usize] += 1;
+        }
+    }
 
     let center = pose.center();
     let pinhole = view.pinhole;
@@ -139,7 +245,7 @@ fn view_qualities(
         fb.depth[r * w + c] as f64
     };
     let min_cos = options.min_view_cos;
-    let visible: Vec<(u32, f32)> = (0..num_faces)
+    let visible: Vec<Seen> = (0..num_faces)
         .into_par_iter()
         .filter_map(|fi| {
             let f = mesh.faces[fi];
@@ -199,7 +305,18 @@ fn view_qualities(
                     area * (g + 1.0)
                 }
             };
-            Some((fi as u32, quality.max(1e-12) as f32))
+            let colour = if !options.photo_consistency {
+                [0.0; 3]
+            } else if colour_count[fi] > 0 {
+                colour_sum[fi].map(|c| c / colour_count[fi] as f32)
+            } else {
+                sample_bilinear(view.view.rgb, w, h, sc[0] as f32, sc[1] as f32)
+            };
+            Some(Seen {
+                face: fi as u32,
+                quality: quality.max(1e-12) as f32,
+                colour,
+            })
         })
         .collect();
     Ok(visible)
