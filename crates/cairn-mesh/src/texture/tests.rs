@@ -611,6 +611,16 @@ fn timing_million_faces_ten_views() {
         })
         .collect();
     eprintln!("rendered 10 photos in {:.2} s", t.elapsed().as_secs_f64());
+    let t = std::time::Instant::now();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    pool.install(|| rasterize(&mesh.positions, &mesh.faces, &cam, &poses[0], w, h).unwrap());
+    eprintln!(
+        "one rasterisation on 2 threads: {:.3} s",
+        t.elapsed().as_secs_f64()
+    );
     let views: Vec<TextureView> = poses
         .iter()
         .zip(&photos)

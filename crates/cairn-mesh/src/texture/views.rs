@@ -27,13 +27,6 @@ impl Candidates {
 /// point).
 const DEPTH_SLACK: f64 = 0.01;
 
-/// The point in world coordinates (f64) of vertex `i`.
-#[inline]
-fn vertex(mesh: &TriangleMesh, i: u32) -> Vector3<f64> {
-    let p = mesh.positions[i as usize];
-    Vector3::new(p[0], p[1], p[2])
-}
-
 /// The candidates of every face over every view (views processed in parallel).
 pub(crate) fn candidates(
     mesh: &TriangleMesh,
@@ -236,8 +229,15 @@ fn view_qualities(
         }
     }
 
-    let center = pose.center();
     let pinhole = view.pinhole;
+    // Every vertex in camera coordinates, once: the per-face tests below are affine combinations of them.
+    let rotation = pose.rotation.to_rotation_matrix().into_inner();
+    let translation = pose.translation;
+    let points_in_cam: Vec<Vector3<f64>> = mesh
+        .positions
+        .par_iter()
+        .map(|p| rotation * Vector3::new(p[0], p[1], p[2]) + translation)
+        .collect();
     let (wf, hf) = (w as f64, h as f64);
     let depth_at = |x: f64, y: f64| -> f64 {
         let c = (x.max(0.0) as usize).min(w - 1);
@@ -249,16 +249,19 @@ fn view_qualities(
         .into_par_iter()
         .filter_map(|fi| {
             let f = mesh.faces[fi];
-            let p = [vertex(mesh, f[0]), vertex(mesh, f[1]), vertex(mesh, f[2])];
-            let normal = (p[1] - p[0]).cross(&(p[2] - p[0]));
-            let centroid = (p[0] + p[1] + p[2]) / 3.0;
-            let to_cam = center - centroid;
-            let (nn, dn) = (normal.norm(), to_cam.norm());
-            if nn == 0.0 || dn == 0.0 || normal.dot(&to_cam) < min_cos * nn * dn {
+            let q = [
+                points_in_cam[f[0] as usize],
+                points_in_cam[f[1] as usize],
+                points_in_cam[f[2] as usize],
+            ];
+            if q.iter().any(|q| q.z <= 0.0) {
                 return None;
             }
-            let q = [pose.apply(&p[0]), pose.apply(&p[1]), pose.apply(&p[2])];
-            if q.iter().any(|q| q.z <= 0.0) {
+            // Facing: the camera sits at the origin of this frame.
+            let normal = (q[1] - q[0]).cross(&(q[2] - q[0]));
+            let centroid = (q[0] + q[1] + q[2]) / 3.0;
+            let (nn, dn) = (normal.norm(), centroid.norm());
+            if nn == 0.0 || dn == 0.0 || -normal.dot(&centroid) < min_cos * nn * dn {
                 return None;
             }
             let s = [
@@ -273,14 +276,12 @@ fn view_qualities(
             }
             // Occlusion: the centroid and the corners pulled a fifth toward it must not be behind the
             // z-buffer.
-            let zc = pose.apply(&centroid).z;
             let extent = q.iter().map(|q| q.z).fold(f64::MIN, f64::max)
                 - q.iter().map(|q| q.z).fold(f64::MAX, f64::min);
-            let sc = pinhole.project(&pose.apply(&centroid));
-            let mut points = [(sc, zc); 4];
+            let sc = pinhole.project(&centroid);
+            let mut points = [(sc, centroid.z); 4];
             for k in 0..3 {
-                let pk = p[k] * 0.8 + centroid * 0.2;
-                let qk = pose.apply(&pk);
+                let qk = q[k] * 0.8 + centroid * 0.2;
                 points[k + 1] = (pinhole.project(&qk), qk.z);
             }
             for (sp, z) in points {
