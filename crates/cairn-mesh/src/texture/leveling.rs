@@ -24,7 +24,7 @@ const SMOOTHNESS_WEIGHT: f64 = 1.0;
 /// Ridge ε that pins the free constant of each connected group of corrections to zero.
 const RIDGE_WEIGHT: f64 = 1e-3;
 /// Relative residual at which conjugate gradients stop.
-const CG_TOLERANCE: f64 = 1e-3;
+const CG_TOLERANCE: f64 = 3e-3;
 /// How far inside its face (pixels) a seam colour is sampled.
 const INWARD_PX: f64 = 1.5;
 /// Samples per half seam edge (from the vertex to the edge's midpoint).
