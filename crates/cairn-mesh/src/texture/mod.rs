@@ -2,27 +2,28 @@
 //! Large-Scale Texturing of 3D Reconstructions" (the method of mvs-texturing and OpenMVS's TextureMesh).
 //!
 //! [`texture_mesh`] runs these steps:
-//! 1. **Visibility and data term** ([`views`]): the mesh is rasterised into every view (a z-buffer); a face
+//! 1. **Visibility and data term** (`views`): the mesh is rasterised into every view (a z-buffer); a face
 //!    is a candidate for a view when it faces the camera (`min_view_cos`), all its corners project inside
 //!    the image and are not occluded. Its quality is Waechter's gradient magnitude integral: the projected
 //!    area times the mean Sobel gradient magnitude over the face's pixels ([`DataTerm::GradientMagnitude`]),
 //!    or the projected area alone ([`DataTerm::Area`]). Optionally (`photo_consistency`), views whose
 //!    colour of a face disagrees with the face's dominant colour (mean-shift) are dropped as outliers.
-//! 2. **View labelling** ([`labeling`]): an MRF over the face adjacency graph, data cost
+//! 2. **View labelling** (`labeling`): an MRF over the face adjacency graph, data cost
 //!    `1 - quality / best quality of the face` plus a Potts cost `smoothness` per edge between faces of
 //!    different views, minimised by loopy belief propagation (min-sum, in-place sweeps) over each face's
 //!    candidate views.
 //!    Faces seen by no view get no label.
-//! 3. **Charts and patches** ([`patches`]): connected faces with the same view form a chart; its projection
-//!    into the view, cut in pieces where it would not fit a page, gives a patch copied from the photo.
-//! 4. **Seam levelling** ([`leveling`]): Lempitsky & Ivanov's global adjustment as Waechter uses it, an
+//! 3. **Charts and patches** (`patches`): connected faces with the same view form a chart; its projection
+//!    into the view, cut in pieces where it would not fit a page, gives a patch copied from the photo at
+//!    integer offsets (no resampling). A single face larger than a page gets a flat colour.
+//! 4. **Seam levelling** (`leveling`): Lempitsky & Ivanov's global adjustment as Waechter uses it, an
 //!    additive colour correction per (vertex, view) minimising the colour differences between views at seam
 //!    vertices plus the differences of the correction along chart edges (sparse least squares by conjugate
 //!    gradients), interpolated over each patch; then, optionally, local blending: the seam difference left
 //!    at each seam vertex (against the mean of the views there) is drawn along the patch's seam edges and
 //!    feathered linearly to zero over a strip (a simpler stand-in for Waechter's Poisson editing).
-//! 5. **Atlas** ([`atlas`]): patches sorted by height and packed on shelves into pages of `page_size_px`
-//!    (the last page trimmed), pixels outside the faces filled by dilation so that bilinear and mipmap
+//! 5. **Atlas** (`atlas`): patches sorted by height and packed on shelves into pages of `page_size_px`
+//!    (each page trimmed to what it holds), pixels outside the faces filled by dilation so that bilinear and mipmap
 //!    sampling at a chart's border does not pick up the photo's unrelated pixels or the page's background.
 //!    Faces seen by no view sample a small flat cell of their vertices' mean colour (or `none_color`).
 
@@ -63,39 +64,39 @@ pub enum DataTerm {
     Area,
 }
 
-/// Texturing options. Defaults in brackets.
+/// Texturing options.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TextureOptions {
-    /// Width and height of an atlas page in pixels [4096]; the last page is trimmed to what it holds.
+    /// Width and height of an atlas page in pixels (default 4096); each page is trimmed to what it holds.
     pub page_size_px: u32,
-    /// Potts weight: the cost of a label change across an edge, against data costs in [0, 1] [0.5].
+    /// Potts weight: the cost of a label change across an edge, against data costs in [0, 1] (default 0.5).
     pub smoothness: f64,
-    /// Global seam levelling [true].
+    /// Global seam levelling (default true).
     pub seam_leveling: bool,
-    /// Local (strip) blending along the seams [false]. On its own it lowers seam jumps almost as much as
+    /// Local (strip) blending along the seams (default false). On its own it lowers seam jumps almost as much as
     /// global levelling; after global levelling it adds a little noise on our synthetic tests (its seam
     /// targets come from the same few samples per vertex), hence off by default.
     pub local_blending: bool,
-    /// Width of the local blending strip in pixels [12].
+    /// Width of the local blending strip in pixels (default 12).
     pub blend_strip_px: u32,
-    /// Least cosine between a face's normal and its direction to the camera [0.1, about 84°].
+    /// Least cosine between a face's normal and its direction to the camera (default 0.1, about 84°).
     pub min_view_cos: f64,
-    /// Pixels kept around each patch for filtering [2].
+    /// Pixels kept around each patch for filtering (default 2).
     pub padding_px: u32,
-    /// Worker threads; 0 for rayon's default (all cores) [0].
+    /// Worker threads; 0 for rayon's default (all cores); default 0.
     pub threads: usize,
-    /// The data term [`DataTerm::GradientMagnitude`].
+    /// The data term (default [`DataTerm::GradientMagnitude`]).
     pub data_term: DataTerm,
-    /// Photo-consistency check [false]: for faces seen by three views or more, drop the views whose mean
+    /// Photo-consistency check (default false): for faces seen by three views or more, drop the views whose mean
     /// colour of the face is far (> 50 grey levels, RGB distance) from the dominant colour found by
     /// mean-shift, so that occluders seen by a minority of views (pedestrians) are not painted on the
     /// surface. Off by default, as in mvs-texturing: it also drops good views under strong exposure changes.
     pub photo_consistency: bool,
-    /// Belief propagation sweeps (sequential, alternating forward and backward over the faces) [6].
+    /// Belief propagation sweeps (sequential, alternating forward and backward over the faces); default 6.
     pub labeling_iterations: usize,
-    /// Conjugate gradient iterations of the levelling solve [400].
+    /// Conjugate gradient iterations of the levelling solve (default 400).
     pub leveling_max_iterations: usize,
-    /// Colour of faces that no view sees, when the mesh has no vertex colours [128, 128, 128].
+    /// Colour of faces that no view sees, when the mesh has no vertex colours (default 128, 128, 128).
     pub none_color: [u8; 3],
 }
 
