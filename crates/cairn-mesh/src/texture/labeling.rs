@@ -67,26 +67,34 @@ pub(crate) fn label_faces(
     if potts == 0.0 || options.labeling_iterations == 0 {
         return initial;
     }
+    // Summed over fixed blocks, then in order: the same value whatever the number of threads.
     let energy = |labels: &[u16]| -> f64 {
-        (0..num_faces)
+        let face_energy = |f: usize| -> f64 {
+            let l = labels[f];
+            if l == NO_LABEL {
+                return 0.0;
+            }
+            let r = cand.range(f);
+            let data = cand.views[r.clone()]
+                .iter()
+                .position(|&v| v == l)
+                .map_or(0.0, |k| cand.cost[r.start + k] as f64);
+            let cuts = adjacency[f]
+                .iter()
+                .filter(|&&g| g != NO_FACE && (g as usize) > f)
+                .filter(|&&g| labels[g as usize] != l)
+                .count();
+            data + potts as f64 * cuts as f64
+        };
+        (0..num_faces.div_ceil(4096))
             .into_par_iter()
-            .map(|f| {
-                let l = labels[f];
-                if l == NO_LABEL {
-                    return 0.0;
-                }
-                let r = cand.range(f);
-                let data = cand.views[r.clone()]
-                    .iter()
-                    .position(|&v| v == l)
-                    .map_or(0.0, |k| cand.cost[r.start + k] as f64);
-                let cuts = adjacency[f]
-                    .iter()
-                    .filter(|&&g| g != NO_FACE && (g as usize) > f)
-                    .filter(|&&g| labels[g as usize] != l)
-                    .count();
-                data + potts as f64 * cuts as f64
+            .map(|b| {
+                (b * 4096..((b + 1) * 4096).min(num_faces))
+                    .map(face_energy)
+                    .sum::<f64>()
             })
+            .collect::<Vec<f64>>()
+            .iter()
             .sum()
     };
 

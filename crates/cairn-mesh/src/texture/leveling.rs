@@ -27,6 +27,8 @@ const RIDGE_WEIGHT: f64 = 1e-3;
 const CG_TOLERANCE: f64 = 3e-3;
 /// How far inside its face (pixels) a seam colour is sampled.
 const INWARD_PX: f64 = 1.5;
+/// Rows per block of the solver's sums (see `solve`).
+const SUM_BLOCK: usize = 4096;
 /// Samples per half seam edge (from the vertex to the edge's midpoint).
 const EDGE_SAMPLES: usize = 5;
 
@@ -318,64 +320,75 @@ fn solve(
         .zip(&inv_diag)
         .map(|(ri, d)| [ri[0] * d, ri[1] * d, ri[2] * d])
         .collect();
+    // Sums are taken over fixed blocks and then in block order, so the result does not depend on the
+    // number of threads.
     let mut rz = r
-        .par_iter()
-        .zip(p.par_iter())
+        .iter()
+        .zip(&p)
         .map(|(a, b)| [a[0] * b[0], a[1] * b[1], a[2] * b[2]])
-        .reduce(|| [0.0; 3], add3);
-    let b_norm: [f64; 3] = {
-        let s = rhs
-            .par_iter()
-            .map(|a| [a[0] * a[0], a[1] * a[1], a[2] * a[2]])
-            .reduce(|| [0.0; 3], add3);
-        s.map(f64::sqrt)
-    };
+        .fold([0.0; 3], add3);
+    let b_norm: [f64; 3] = rhs
+        .iter()
+        .map(|a| [a[0] * a[0], a[1] * a[1], a[2] * a[2]])
+        .fold([0.0; 3], add3)
+        .map(f64::sqrt);
     let mut ap = vec![[0f64; 3]; ns];
     let mut iterations = 0;
     for _ in 0..options.leveling_max_iterations {
         iterations += 1;
         // ap = A p and pᵀ A p.
         let pap = ap
-            .par_iter_mut()
+            .par_chunks_mut(SUM_BLOCK)
             .enumerate()
-            .map(|(row, out)| {
-                let d = diag[row];
-                let pr = p[row];
-                let mut acc = [d * pr[0], d * pr[1], d * pr[2]];
-                for k in row_start[row] as usize..row_start[row + 1] as usize {
-                    let c = cols[k] as usize;
-                    let v = vals[k];
-                    acc[0] += v * p[c][0];
-                    acc[1] += v * p[c][1];
-                    acc[2] += v * p[c][2];
+            .map(|(block, rows)| {
+                let mut sum = [0.0; 3];
+                for (o, out) in rows.iter_mut().enumerate() {
+                    let row = block * SUM_BLOCK + o;
+                    let d = diag[row];
+                    let pr = p[row];
+                    let mut acc = [d * pr[0], d * pr[1], d * pr[2]];
+                    for k in row_start[row] as usize..row_start[row + 1] as usize {
+                        let c = cols[k] as usize;
+                        let v = vals[k];
+                        acc[0] += v * p[c][0];
+                        acc[1] += v * p[c][1];
+                        acc[2] += v * p[c][2];
+                    }
+                    *out = acc;
+                    sum = add3(sum, [pr[0] * acc[0], pr[1] * acc[1], pr[2] * acc[2]]);
                 }
-                *out = acc;
-                [pr[0] * acc[0], pr[1] * acc[1], pr[2] * acc[2]]
+                sum
             })
-            .reduce(|| [0.0; 3], add3);
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold([0.0; 3], add3);
         let alpha: [f64; 3] =
             std::array::from_fn(|ch| if pap[ch] > 0.0 { rz[ch] / pap[ch] } else { 0.0 });
         // x += α p, r −= α A p, and the new rᵀ z and rᵀ r with z = r / diag (z is not stored: it is
         // recomputed in the p update).
         let (rz_new, rr) = x
-            .par_iter_mut()
-            .zip(r.par_iter_mut())
-            .zip(p.par_iter().zip(ap.par_iter()))
-            .zip(inv_diag.par_iter())
-            .map(|(((xi, ri), (pi, api)), &d)| {
+            .par_chunks_mut(SUM_BLOCK)
+            .zip(r.par_chunks_mut(SUM_BLOCK))
+            .enumerate()
+            .map(|(block, (xs, rs))| {
                 let mut out = ([0.0; 3], [0.0; 3]);
-                for ch in 0..3 {
-                    xi[ch] += alpha[ch] * pi[ch];
-                    ri[ch] -= alpha[ch] * api[ch];
-                    out.0[ch] = ri[ch] * ri[ch] * d;
-                    out.1[ch] = ri[ch] * ri[ch];
+                for (o, (xi, ri)) in xs.iter_mut().zip(rs.iter_mut()).enumerate() {
+                    let i = block * SUM_BLOCK + o;
+                    let (pi, api, d) = (p[i], ap[i], inv_diag[i]);
+                    for ch in 0..3 {
+                        xi[ch] += alpha[ch] * pi[ch];
+                        ri[ch] -= alpha[ch] * api[ch];
+                        out.0[ch] += ri[ch] * ri[ch] * d;
+                        out.1[ch] += ri[ch] * ri[ch];
+                    }
                 }
                 out
             })
-            .reduce(
-                || ([0.0; 3], [0.0; 3]),
-                |a, b| (add3(a.0, b.0), add3(a.1, b.1)),
-            );
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold(([0.0; 3], [0.0; 3]), |a, b| {
+                (add3(a.0, b.0), add3(a.1, b.1))
+            });
         if (0..3).all(|ch| rr[ch].sqrt() <= CG_TOLERANCE * b_norm[ch].max(1e-12)) {
             break;
         }
