@@ -520,6 +520,9 @@ fn bad_input_is_an_error() {
             other => panic!("{field}: {:?}", other.map(|r| r.1)),
         }
     }
+    // An empty mesh gives an empty texture.
+    let (t, r) = texture_mesh(&TriangleMesh::default(), &v, &options()).unwrap();
+    assert!(t.faces.is_empty() && t.pages.is_empty() && r.faces_textured == 0);
     // No views at all: every face gets a flat colour, not an error.
     let (t, r) = texture_mesh(&s.mesh, &[], &options()).unwrap();
     t.check().unwrap();
