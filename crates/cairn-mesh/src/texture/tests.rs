@@ -366,6 +366,75 @@ fn small_pages_cut_charts_and_keep_the_quality() {
 }
 
 #[test]
+fn textured_cube_survives_obj_and_glb() {
+    let s = scene();
+    let v = views(&s);
+    let (textured, _) = texture_mesh(&s.mesh, &v, &options()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("cube.obj");
+    cairn_io::obj::write_obj(&obj, &textured).unwrap();
+    assert_eq!(cairn_io::obj::read_obj(&obj).unwrap(), textured);
+    // GLB stores f32 positions and one index per (position, uv) pair: compare what a viewer shows.
+    let glb = dir.path().join("cube.glb");
+    cairn_io::glb::write_glb(&glb, &textured).unwrap();
+    let back = cairn_io::glb::read_glb(&glb).unwrap();
+    assert_eq!(back.pages, textured.pages);
+    let held_out = look_at_origin(70.0, 32.0, 4.5);
+    let a = render_textured(&textured, &s.camera, &held_out, SIZE, SIZE, [0; 3]).unwrap();
+    let b = render_textured(&back, &s.camera, &held_out, SIZE, SIZE, [0; 3]).unwrap();
+    let differing = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| x.abs_diff(**y) > 1)
+        .count();
+    assert!(differing < a.len() / 1000, "{differing} bytes differ");
+}
+
+#[test]
+fn photo_consistency_keeps_a_passer_by_off_the_texture() {
+    let mut s = scene();
+    // A pure red square (a colour the pattern never takes) in the middle of two photos, as a pedestrian
+    // seen by those two views only (opposite cameras: no side of the cube is seen by both but the top).
+    for v in [0, 4] {
+        let photo = &mut s.photos[v];
+        for r in 76..116 {
+            for c in 76..116 {
+                let i = (r * SIZE as usize + c) * 3;
+                photo[i..i + 3].copy_from_slice(&[255, 0, 0]);
+            }
+        }
+    }
+    let red_pixels = |t: &TexturedMesh| -> usize {
+        t.pages
+            .iter()
+            .map(|p| {
+                p.rgb
+                    .chunks(3)
+                    .filter(|c| c[0] > 230 && c[1] < 40 && c[2] < 40)
+                    .count()
+            })
+            .sum()
+    };
+    let v = views(&s);
+    let (plain, _) = texture_mesh(&s.mesh, &v, &options()).unwrap();
+    let checked = TextureOptions {
+        photo_consistency: true,
+        ..options()
+    };
+    let (clean, report) = texture_mesh(&s.mesh, &v, &checked).unwrap();
+    let (before, after) = (red_pixels(&plain), red_pixels(&clean));
+    eprintln!("red texels: {before} without the check, {after} with it");
+    assert!(
+        before > 200,
+        "the square should reach the texture without the check: {before}"
+    );
+    // Faces wholly under the square lose the two views; faces it only partly covers keep them (their mean
+    // colour stays close enough), so some red remains along its border.
+    assert!(after * 2 < before, "{before} → {after}");
+    assert!(report.faces_without_view < s.mesh.faces.len() / 4);
+}
+
+#[test]
 fn area_data_term_also_textures() {
     let s = scene();
     let v = views(&s);
@@ -451,8 +520,135 @@ fn bad_input_is_an_error() {
             other => panic!("{field}: {:?}", other.map(|r| r.1)),
         }
     }
+    // An empty mesh gives an empty texture.
+    let (t, r) = texture_mesh(&TriangleMesh::default(), &v, &options()).unwrap();
+    assert!(t.faces.is_empty() && t.pages.is_empty() && r.faces_textured == 0);
     // No views at all: every face gets a flat colour, not an error.
     let (t, r) = texture_mesh(&s.mesh, &[], &options()).unwrap();
     t.check().unwrap();
     assert_eq!(r.faces_without_view, s.mesh.faces.len());
+}
+
+/// A height field of `2 n²` faces over `[-1, 1]²` (a facade with relief), its faces toward −z.
+fn relief_mesh(n: usize) -> TriangleMesh {
+    let mut positions = Vec::with_capacity((n + 1) * (n + 1));
+    for i in 0..=n {
+        for j in 0..=n {
+            let x = -1.0 + 2.0 * j as f64 / n as f64;
+            let y = -1.0 + 2.0 * i as f64 / n as f64;
+            positions.push([x, y, 0.05 * (8.0 * x).sin() * (6.0 * y).cos()]);
+        }
+    }
+    let at = |i: usize, j: usize| (i * (n + 1) + j) as u32;
+    let mut faces = Vec::with_capacity(2 * n * n);
+    for i in 0..n {
+        for j in 0..n {
+            faces.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+            faces.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+        }
+    }
+    TriangleMesh {
+        positions,
+        normals: None,
+        colors: None,
+        faces,
+    }
+}
+
+/// Timing on a mesh of about 1 M faces and ten 1416 × 1064 views (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn timing_million_faces_ten_views() {
+    let mesh = relief_mesh(708);
+    let (w, h) = (1416u32, 1064u32);
+    let cam = Camera::new(
+        CameraId(1),
+        CameraModel::Pinhole,
+        w as u64,
+        h as u64,
+        vec![1200.0, 1200.0, w as f64 / 2.0, h as f64 / 2.0],
+    )
+    .unwrap();
+    let poses: Vec<Rigid3> = (0..10)
+        .map(|i| {
+            let a = (i as f64 / 10.0) * std::f64::consts::TAU;
+            let centre = Vector3::new(0.8 * a.cos(), 0.6 * a.sin(), -3.0);
+            let forward = (-centre).normalize();
+            let down = (Vector3::new(0.0, 1.0, 0.0) - forward * forward.y).normalize();
+            let right = down.cross(&forward);
+            let r = nalgebra::Matrix3::from_rows(&[
+                right.transpose(),
+                down.transpose(),
+                forward.transpose(),
+            ]);
+            Rigid3::from_center(UnitQuaternion::from_matrix(&r), &centre)
+        })
+        .collect();
+    let t = std::time::Instant::now();
+    let photos: Vec<Vec<u8>> = poses
+        .iter()
+        .enumerate()
+        .map(|(v, pose)| {
+            let fb = rasterize(&mesh.positions, &mesh.faces, &cam, pose, w, h).unwrap();
+            let gain = 1.0 + 0.05 * ((v as f64) * 1.7).sin();
+            let mut rgb = vec![0u8; fb.face.len() * 3];
+            for (i, &f) in fb.face.iter().enumerate() {
+                if f == NO_FACE {
+                    continue;
+                }
+                let face = mesh.faces[f as usize];
+                let b = fb.barycentric[i];
+                let wts = [1.0 - b[0] as f64 - b[1] as f64, b[0] as f64, b[1] as f64];
+                let mut p = [0.0; 3];
+                for k in 0..3 {
+                    for (axis, pa) in p.iter_mut().enumerate() {
+                        *pa += wts[k] * mesh.positions[face[k] as usize][axis];
+                    }
+                }
+                let c = pattern(&[p[0] * 3.0, p[1] * 3.0, p[2] * 3.0]);
+                for ch in 0..3 {
+                    rgb[i * 3 + ch] = (c[ch] * gain).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+            rgb
+        })
+        .collect();
+    eprintln!("rendered 10 photos in {:.2} s", t.elapsed().as_secs_f64());
+    let t = std::time::Instant::now();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    pool.install(|| rasterize(&mesh.positions, &mesh.faces, &cam, &poses[0], w, h).unwrap());
+    eprintln!(
+        "one rasterisation on 2 threads: {:.3} s",
+        t.elapsed().as_secs_f64()
+    );
+    let views: Vec<TextureView> = poses
+        .iter()
+        .zip(&photos)
+        .map(|(p, rgb)| TextureView {
+            camera: &cam,
+            cam_from_world: *p,
+            rgb,
+        })
+        .collect();
+    let threads = std::env::var("CAIRN_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    let o = TextureOptions {
+        threads,
+        ..TextureOptions::default()
+    };
+    let t = std::time::Instant::now();
+    let (textured, report) = texture_mesh(&mesh, &views, &o).unwrap();
+    eprintln!(
+        "{} faces, {} views of {w}×{h}, {threads} threads: textured in {:.2} s; {report:?}",
+        mesh.faces.len(),
+        views.len(),
+        t.elapsed().as_secs_f64()
+    );
+    assert!(report.faces_textured > mesh.faces.len() * 9 / 10);
+    textured.check().unwrap();
 }
