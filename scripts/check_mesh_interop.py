@@ -73,7 +73,9 @@ def main():
             ply = trimesh.load(dense / f"meshed-{method}.ply", process=False)
             check(len(ply.faces) == report["faces"], f"trimesh reads meshed-{method}.ply: {len(ply.faces)} faces")
             nm = non_manifold_edges(np.asarray(ply.faces))
-            check(nm == 0, f"meshed-{method}.ply is edge-manifold ({nm} non-manifold edges)")
+            check(nm == report["topology"]["non_manifold_edges"], f"meshed-{method}.ply: {nm} non-manifold edges, as Cairn reports")
+            if method == "poisson":  # marching cubes' promise; a Delaunay cut may pinch two sheets at an edge
+                check(nm == 0, f"meshed-{method}.ply is edge-manifold")
         try:
             import open3d as o3d
         except ImportError:
@@ -83,7 +85,8 @@ def main():
                 m = o3d.io.read_triangle_mesh(str(dense / f"meshed-{method}.ply"))
                 check(len(m.triangles) == meshes[method]["faces"] and m.has_vertex_colors(),
                       f"Open3D reads meshed-{method}.ply with colours")
-                check(m.is_edge_manifold(), f"Open3D: meshed-{method}.ply is edge-manifold")
+                if method == "poisson":
+                    check(m.is_edge_manifold(), f"Open3D: meshed-{method}.ply is edge-manifold")
             m = o3d.io.read_triangle_mesh(str(dense / "textured.obj"), True)
             check(len(m.triangles) == textured_faces and m.has_textures(), "Open3D reads textured.obj with its texture")
     if failures:

@@ -7,6 +7,7 @@
 //! dense/K/textured.glb            the same as one binary glTF (the web, Blender, three.js)
 //! report/mesh-{poisson,delaunay}.json, report/texture.json
 //! report/mesh-{poisson,delaunay,textured}-{front,back}.png   each mesh rendered from two sides
+//! report/texture-held-out/NAME.png   with a held-out score: the photo, the textured mesh, the vertex colours
 //! ```
 //!
 //! [`mesh`] reads `fused.ply` (and, for Delaunay, `fused.ply.vis`, `stereo/fusion.cfg` and the dense
@@ -521,14 +522,19 @@ fn texture_in_pool(
     progress.end();
     let held_out_score = options.hold_out_every.map(|_| {
         let indices: Vec<usize> = (0..all.len()).filter(|&i| held_out(i)).collect();
-        score_held_out(&mesh, &textured, &all, &indices, &views.names)
+        let figures = options
+            .figures
+            .then(|| workspace.report().join("texture-held-out"));
+        score_held_out(
+            &mesh,
+            &textured,
+            &all,
+            &indices,
+            &views.names,
+            figures.as_deref(),
+        )
     });
-    let held_out_score = held_out_score
-        .transpose()
-        .map_err(|source| PipelineError::Mesh {
-            path: mesh_path.clone(),
-            source,
-        })?;
+    let held_out_score = held_out_score.transpose()?;
     let obj = dense.textured_obj();
     let glb = dense.textured_glb();
     cairn_io::obj::write_obj(&obj, &textured)?;
@@ -564,12 +570,17 @@ fn score_held_out(
     views: &[TextureView],
     indices: &[usize],
     names: &[String],
-) -> Result<HeldOutScore, cairn_mesh::MeshError> {
+    figures: Option<&Path>,
+) -> Result<HeldOutScore, PipelineError> {
     let (mut se_textured, mut se_vertex, mut pixels) = (0.0f64, 0.0f64, 0usize);
     for &i in indices {
         let view = &views[i];
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let (wu, hu) = (w as u32, h as u32);
+        let mesh_err = |source| PipelineError::Mesh {
+            path: PathBuf::from(&names[i]),
+            source,
+        };
         let coverage = rasterize(
             &mesh.positions,
             &mesh.faces,
@@ -577,19 +588,45 @@ fn score_held_out(
             &view.cam_from_world,
             wu,
             hu,
-        )?;
-        let a = render_textured(textured, view.camera, &view.cam_from_world, wu, hu, [0; 3])?;
+        )
+        .map_err(mesh_err)?;
+        let a = render_textured(textured, view.camera, &view.cam_from_world, wu, hu, [0; 3])
+            .map_err(mesh_err)?;
         let b = match mesh.colors {
-            Some(_) => Some(render_vertex_colors(
-                mesh,
-                view.camera,
-                &view.cam_from_world,
-                wu,
-                hu,
-                [0; 3],
-            )?),
+            Some(_) => Some(
+                render_vertex_colors(mesh, view.camera, &view.cam_from_world, wu, hu, [0; 3])
+                    .map_err(mesh_err)?,
+            ),
             None => None,
         };
+        if let Some(dir) = figures {
+            // The photo, the textured mesh and the vertex colours side by side.
+            let mut img = image::RgbImage::new(3 * wu, hu);
+            for (k, rgb) in [Some(view.rgb), Some(&a[..]), b.as_deref()]
+                .iter()
+                .enumerate()
+            {
+                let Some(rgb) = rgb else { continue };
+                for y in 0..h {
+                    for x in 0..w {
+                        let p = 3 * (y * w + x);
+                        img.put_pixel(
+                            (k * w + x) as u32,
+                            y as u32,
+                            image::Rgb([rgb[p], rgb[p + 1], rgb[p + 2]]),
+                        );
+                    }
+                }
+            }
+            let stem = Path::new(&names[i])
+                .file_stem()
+                .map_or_else(|| names[i].clone(), |s| s.to_string_lossy().into_owned());
+            std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io {
+                path: dir.to_path_buf(),
+                source,
+            })?;
+            cairn_plot::save_png(&img, &dir.join(format!("{stem}.png")))?;
+        }
         for y in 0..h {
             for x in 0..w {
                 if coverage.face[y * w + x] == NO_FACE {

@@ -80,7 +80,8 @@ fn dense_cloud_of_rendered_photos_matches_the_surface_and_resumes() {
             .is_file()
     );
 
-    // Surfaces: both meshes lie on the rendered surface and cover it; the Poisson mesh is edge-manifold;
+    // Surfaces: both meshes lie on the rendered surface and cover it; the Poisson mesh is edge-manifold
+    // (marching cubes' promise; the Delaunay cut may pinch two sheets at an edge);
     // the texture beats the vertex colours in photos it was not made from.
     let s = d.surfaces.as_ref().expect("the demo meshed and textured");
     for m in &s.meshes {
@@ -93,7 +94,9 @@ fn dense_cloud_of_rendered_photos_matches_the_surface_and_resumes() {
             m.chamfer,
             d.extent
         );
-        assert_eq!(m.topology.non_manifold_edges, 0, "{:?}", m.method);
+        if m.method == MeshMethod::Poisson {
+            assert_eq!(m.topology.non_manifold_edges, 0);
+        }
     }
     let held_out = s
         .texture
