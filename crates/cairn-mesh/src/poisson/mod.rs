@@ -38,14 +38,17 @@ use crate::marching_cubes::vertex_normals;
 use crate::{MeshError, TriangleMesh};
 use grid::{Level, row_key};
 use rayon::prelude::*;
-use solve::{NodeSamples, SampleStencil, System};
+use solve::{CellScreening, NodeSamples, SampleStencil, System};
 use std::time::Instant;
 
 /// Cells of a sample's cell's neighbourhood (per side) that each band level holds.
 pub const BAND_CELLS: u32 = 2;
 
-/// The level that holds every node (or `depth`, if smaller).
-const BASE_DEPTH: u32 = 6;
+/// The coarsest level solved (or `depth`, if smaller).
+const COARSEST_DEPTH: u32 = 4;
+
+/// Levels up to this one hold every node (the global inside/outside structure); finer ones hold bands.
+const DENSE_DEPTH: u32 = 6;
 
 /// Options of [`poisson`].
 #[derive(Clone, Debug, PartialEq)]
@@ -65,11 +68,12 @@ pub struct PoissonOptions {
     /// The bounding cube is the points' bounding box's largest side times `scale`. Default 1.1, as
     /// PoissonRecon.
     pub scale: f64,
-    /// Conjugate-gradient steps at each level above the base. Default 30.
+    /// Conjugate-gradient steps at each level above the base. Default 15.
     pub cg_iterations: usize,
     /// At most this many conjugate-gradient steps at the base level. Default 400.
     pub base_iterations: usize,
-    /// A level's solve stops once `‖r‖ ≤ tolerance · ‖b‖`. Default 1e-5.
+    /// A level's solve stops once `‖r‖ ≤ tolerance · ‖b‖`. Default 1e-3 (tighter changes the surface by
+    /// far less than its error).
     pub tolerance: f64,
     /// Worker threads; 0 = all.
     pub threads: usize,
@@ -83,9 +87,9 @@ impl Default for PoissonOptions {
             samples_per_node: 1.5,
             trim: 10.0,
             scale: 1.1,
-            cg_iterations: 30,
+            cg_iterations: 15,
             base_iterations: 400,
-            tolerance: 1e-5,
+            tolerance: 1e-3,
             threads: 0,
         }
     }
@@ -141,6 +145,19 @@ pub struct PoissonTimes {
     pub total_s: f64,
 }
 
+/// One level of the solve.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LevelReport {
+    pub depth: u32,
+    pub nodes: usize,
+    pub iterations: usize,
+    /// `‖b − A x‖ / ‖b‖` after the level's solve.
+    pub residual: f64,
+    /// Stencils, normal field and right-hand side.
+    pub setup_s: f64,
+    pub solve_s: f64,
+}
+
 /// What [`poisson`] did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PoissonReport {
@@ -154,11 +171,16 @@ pub struct PoissonReport {
     pub residual: f64,
     /// The indicator's iso-value (mean at the samples).
     pub iso_value: f64,
+    /// The median density value (see the module docs) of the untrimmed mesh's vertices: where the
+    /// samples are typical. A `trim` one below it removes regions with a quarter of the typical density.
+    pub density_median: f64,
     /// Vertices and faces before trimming.
     pub untrimmed_vertices: usize,
     pub untrimmed_faces: usize,
     /// Samples used (all those given).
     pub samples: usize,
+    /// Per level, coarse to fine.
+    pub levels: Vec<LevelReport>,
     pub times_s: PoissonTimes,
 }
 
@@ -275,10 +297,11 @@ fn reconstruct(
         .collect();
     let num_samples = points.len();
 
-    let base = depth.min(BASE_DEPTH);
+    let base = depth.min(COARSEST_DEPTH);
+    let dense_depth = depth.min(DENSE_DEPTH);
     let levels: Vec<Level> = (base..=depth)
         .map(|d| {
-            if d == base {
+            if d <= dense_depth {
                 Level::dense(d)
             } else {
                 let res = 1u32 << d;
@@ -393,21 +416,31 @@ fn reconstruct(
         } else {
             level.prolong_from(level_at(d - 1), &chi, 1)
         };
+        let cells = CellScreening::new(level.num_nodes, &stencil, &beta);
         let system = System {
             level,
             stencil: &stencil,
             node_samples: &node_samples,
             beta: &beta,
+            cells: cells.as_ref(),
         };
         let b = system.rhs(&field);
         times.setup_s += t_level.elapsed().as_secs_f64();
         let t_solve = Instant::now();
-        let iterations = if d == base {
+        let iterations = if d <= dense_depth {
             options.base_iterations
         } else {
             options.cg_iterations
         };
         let result = system.solve(&b, &mut x, iterations, options.tolerance);
+        report.levels.push(LevelReport {
+            depth: d,
+            nodes: level.num_nodes,
+            iterations: result.iterations,
+            residual: result.relative_residual,
+            setup_s: t_solve.duration_since(t_level).as_secs_f64(),
+            solve_s: t_solve.elapsed().as_secs_f64(),
+        });
         report.solve_iterations += result.iterations;
         report.residual = result.relative_residual;
         chi = x;
@@ -476,6 +509,12 @@ fn reconstruct(
     raw.compact();
     report.untrimmed_faces = raw.faces.len();
     report.untrimmed_vertices = raw.positions.len();
+    if !raw.values.is_empty() {
+        let mut v = raw.values.clone();
+        let mid = v.len() / 2;
+        let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+        report.density_median = *m as f64;
+    }
     if options.trim > 0.0 {
         raw.trim(options.trim as f32);
         raw.compact();

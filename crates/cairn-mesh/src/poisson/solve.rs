@@ -116,6 +116,87 @@ impl NodeSamples {
     }
 }
 
+/// The screening term summed per cell, `M_c = Σ_{i in c} β_i w_i w_iᵀ`: where cells hold several
+/// samples (the coarse levels) one 8×8 product per cell is cheaper than one rank-one product per sample.
+pub(crate) struct CellScreening {
+    corners: Vec<[u32; 8]>,
+    matrices: Vec<[f32; 64]>,
+    /// Per node, `cell << 3 | corner` of the cells it is a corner of.
+    offsets: Vec<u32>,
+    entries: Vec<u32>,
+}
+
+impl CellScreening {
+    /// `None` when cells hold too few samples for the sums to pay.
+    pub fn new(num_nodes: usize, stencil: &SampleStencil, beta: &[f32]) -> Option<Self> {
+        let mut keys: Vec<(u32, u32)> = stencil
+            .nodes
+            .par_iter()
+            .zip(&stencil.weights)
+            .enumerate()
+            .filter(|(_, (_, w))| w.iter().any(|&v| v != 0.0))
+            .map(|(i, (n, _))| (n[0], i as u32))
+            .collect();
+        keys.par_sort_unstable();
+        let mut starts: Vec<usize> = Vec::new();
+        for i in 0..keys.len() {
+            if i == 0 || keys[i].0 != keys[i - 1].0 {
+                starts.push(i);
+            }
+        }
+        if starts.len() * 3 > keys.len() {
+            return None;
+        }
+        starts.push(keys.len());
+        let (corners, matrices): (Vec<[u32; 8]>, Vec<[f32; 64]>) = starts
+            .par_windows(2)
+            .map(|g| {
+                let mut m = [0.0f32; 64];
+                for &(_, s) in &keys[g[0]..g[1]] {
+                    let w = &stencil.weights[s as usize];
+                    let b = beta[s as usize];
+                    for r in 0..8 {
+                        let bw = b * w[r];
+                        for c in 0..8 {
+                            m[r * 8 + c] += bw * w[c];
+                        }
+                    }
+                }
+                (stencil.nodes[keys[g[0]].1 as usize], m)
+            })
+            .unzip();
+        let mut offsets = vec![0u32; num_nodes + 1];
+        for c in &corners {
+            for &n in c {
+                offsets[n as usize + 1] += 1;
+            }
+        }
+        for i in 0..num_nodes {
+            offsets[i + 1] += offsets[i];
+        }
+        let mut fill = offsets.clone();
+        let mut entries = vec![0u32; offsets[num_nodes] as usize];
+        for (ci, c) in corners.iter().enumerate() {
+            for (k, &n) in c.iter().enumerate() {
+                let slot = &mut fill[n as usize];
+                entries[*slot as usize] = ((ci as u32) << 3) | k as u32;
+                *slot += 1;
+            }
+        }
+        Some(Self {
+            corners,
+            matrices,
+            offsets,
+            entries,
+        })
+    }
+
+    #[inline]
+    fn of(&self, node: usize) -> &[u32] {
+        &self.entries[self.offsets[node] as usize..self.offsets[node + 1] as usize]
+    }
+}
+
 /// One level's system.
 pub(crate) struct System<'a> {
     pub level: &'a Level,
@@ -123,6 +204,8 @@ pub(crate) struct System<'a> {
     pub node_samples: &'a NodeSamples,
     /// Screening weight per sample, in grid units.
     pub beta: &'a [f32],
+    /// The same screening summed per cell, when that is cheaper.
+    pub cells: Option<&'a CellScreening>,
 }
 
 pub(crate) struct SolveResult {
@@ -162,7 +245,22 @@ impl System<'_> {
         b
     }
 
+    /// Per sample `β_i w_iᵀ x` (or per cell and corner `(M_c x_c)_k`), for [`Self::apply`] to gather.
     fn screening_products(&self, x: &[f32], out: &mut [f32]) {
+        if let Some(cells) = self.cells {
+            out[..cells.corners.len() * 8]
+                .par_chunks_mut(8)
+                .zip(&cells.corners)
+                .zip(&cells.matrices)
+                .for_each(|((o, c), m)| {
+                    let xc = c.map(|n| x[n as usize]);
+                    for (r, or) in o.iter_mut().enumerate() {
+                        let row = &m[r * 8..r * 8 + 8];
+                        *or = row.iter().zip(&xc).map(|(a, b)| a * b).sum();
+                    }
+                });
+            return;
+        }
         out.par_iter_mut()
             .zip(&self.stencil.nodes)
             .zip(&self.stencil.weights)
@@ -196,8 +294,17 @@ impl System<'_> {
                 }
             }
             v += deg * x[n];
-            for &(s, w) in self.node_samples.of(n) {
-                v += w * buf[s as usize];
+            match self.cells {
+                Some(cells) => {
+                    for &e in cells.of(n) {
+                        v += buf[e as usize];
+                    }
+                }
+                None => {
+                    for &(s, w) in self.node_samples.of(n) {
+                        v += w * buf[s as usize];
+                    }
+                }
             }
             *o = v;
         });
@@ -212,12 +319,22 @@ impl System<'_> {
                     return 1.0;
                 }
                 let deg = level.neighbors[n].iter().filter(|&&m| m != NONE).count() as f32;
-                let screen: f32 = self
-                    .node_samples
-                    .of(n)
-                    .iter()
-                    .map(|&(s, w)| self.beta[s as usize] * w * w)
-                    .sum();
+                let screen: f32 = match self.cells {
+                    Some(cells) => cells
+                        .of(n)
+                        .iter()
+                        .map(|&e| {
+                            let k = (e & 7) as usize;
+                            cells.matrices[(e >> 3) as usize][k * 9]
+                        })
+                        .sum(),
+                    None => self
+                        .node_samples
+                        .of(n)
+                        .iter()
+                        .map(|&(s, w)| self.beta[s as usize] * w * w)
+                        .sum(),
+                };
                 (deg + screen).max(1e-6)
             })
             .collect()
@@ -233,7 +350,11 @@ impl System<'_> {
         tolerance: f64,
     ) -> SolveResult {
         let n = self.level.num_nodes;
-        let mut sample_buf = vec![0.0f32; self.stencil.nodes.len()];
+        let buf_len = match self.cells {
+            Some(cells) => cells.corners.len() * 8,
+            None => self.stencil.nodes.len(),
+        };
+        let mut sample_buf = vec![0.0f32; buf_len];
         let mut r = vec![0.0f32; n];
         self.apply(x, &mut r, &mut sample_buf);
         let fixed = &self.level.fixed;

@@ -218,9 +218,10 @@ fn open_hemisphere_is_trimmed_to_its_extent() {
             .map(|q| q[2] - CENTRE[2])
             .fold(f64::INFINITY, f64::min)
     };
-    // The typical density value on the samples' surface, then trim at a quarter of that density.
+    // Trim at half the typical density.
+    let typical = values.density_median;
     let opts = PoissonOptions {
-        trim: 6.0,
+        trim: typical - 0.5,
         ..options(7)
     };
     let (trimmed, _) = poisson(&p, &n, None, &opts).unwrap();
@@ -233,6 +234,9 @@ fn open_hemisphere_is_trimmed_to_its_extent() {
     );
     let (mean, _) = sphere_errors(&trimmed);
     assert!(mean < 0.01, "mean {mean}");
+    // Untrimmed, the surface closing the hemisphere starts below the rim; trimmed, it stays within
+    // about half a density-kernel cell (2.2 / 32 units at depth 7) of it.
+    assert!(min_z(&untrimmed.0) < -0.06);
     assert!(min_z(&trimmed) > -0.03, "the rim was not trimmed");
     // About the hemisphere's area (2π r²) remains.
     let area: f64 = trimmed
@@ -367,4 +371,98 @@ fn bad_input_is_an_error_not_a_panic() {
         .collect();
     let flat_n = vec![[0.0f32, 0.0, 1.0]; 400];
     assert!(poisson(&flat, &flat_n, None, &options(4)).is_ok());
+}
+
+/// A sphere (radius 1 at the origin) and a box beside it, sampled uniformly by area.
+fn sphere_box_scene(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<[f32; 3]>) {
+    let mut rng = Rng(seed);
+    let (box_c, box_h) = ([2.25, 0.0, 0.0], [0.75, 0.75, 0.75]);
+    let mut p = Vec::with_capacity(n);
+    let mut nrm = Vec::with_capacity(n);
+    for i in 0..n {
+        if i % 2 == 0 {
+            let d = rng.unit_vector();
+            p.push(d);
+            nrm.push(d.map(|v| v as f32));
+        } else {
+            // All faces have the same area, so a face is picked uniformly.
+            let face = (rng.uniform() * 6.0) as usize % 6;
+            let axis = face / 2;
+            let sign = if face.is_multiple_of(2) { -1.0 } else { 1.0 };
+            let mut q = [0.0; 3];
+            let mut n3 = [0.0f32; 3];
+            for a in 0..3 {
+                q[a] = box_c[a]
+                    + if a == axis {
+                        sign * box_h[a]
+                    } else {
+                        (2.0 * rng.uniform() - 1.0) * box_h[a]
+                    };
+            }
+            n3[axis] = sign as f32;
+            p.push(q);
+            nrm.push(n3);
+        }
+    }
+    (p, nrm)
+}
+
+fn sphere_box_distance(q: &[f64; 3]) -> f64 {
+    let (box_c, box_h) = ([2.25, 0.0, 0.0], [0.75, 0.75, 0.75]);
+    let sphere = (norm(*q) - 1.0).abs();
+    let d: [f64; 3] = [0, 1, 2].map(|a| (q[a] - box_c[a]).abs() - box_h[a]);
+    let outside = norm(d.map(|v| v.max(0.0)));
+    let inside = d[0].max(d[1]).max(d[2]).min(0.0);
+    sphere.min((outside + inside).abs())
+}
+
+/// Timing and accuracy on 500 k points (run with `--ignored`; `POISSON_BENCH_DEPTH`, default 9;
+/// `POISSON_BENCH_DUMP=path` writes the points as x y z nx ny nz lines for other tools).
+#[test]
+#[ignore]
+fn bench_sphere_box() {
+    let depth: u32 = std::env::var("POISSON_BENCH_DEPTH")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(9);
+    let threads: usize = std::env::var("POISSON_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let (p, n) = sphere_box_scene(500_000, 11);
+    if let Ok(path) = std::env::var("POISSON_BENCH_DUMP") {
+        use std::io::Write;
+        let mut out = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+        for (q, m) in p.iter().zip(&n) {
+            writeln!(out, "{} {} {} {} {} {}", q[0], q[1], q[2], m[0], m[1], m[2]).unwrap();
+        }
+    }
+    let cg_iterations: usize = std::env::var("POISSON_BENCH_CG")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(PoissonOptions::default().cg_iterations);
+    let opts = PoissonOptions {
+        depth,
+        trim: 0.0,
+        threads,
+        cg_iterations,
+        tolerance: std::env::var("POISSON_BENCH_TOL")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(PoissonOptions::default().tolerance),
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let (mesh, report) = poisson(&p, &n, None, &opts).unwrap();
+    let wall = t.elapsed().as_secs_f64();
+    let d: Vec<f64> = mesh.positions.iter().map(sphere_box_distance).collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let max = d.iter().cloned().fold(0.0, f64::max);
+    let (not_two, misoriented) = edge_defects(&mesh.faces);
+    eprintln!(
+        "depth {depth}: {wall:.3} s, {} vertices, {} faces, mean {mean:.6} max {max:.6}, \
+         edges not in 2 faces {not_two}, misoriented {misoriented}\n{report:#?}",
+        mesh.num_vertices(),
+        mesh.num_faces()
+    );
 }
