@@ -6,7 +6,7 @@
 //! - **Grid.** The points' bounding cube (enlarged by [`PoissonOptions::scale`]) is divided into `2^d`
 //!   cells per axis at levels `d = base..=depth`; the indicator χ lives on the grid nodes with trilinear
 //!   (degree-1 B-spline) interpolation. The base level (`min(depth, 6)`) holds every node; each finer level
-//!   holds only a band of nodes within [`BAND_CELLS`] cells of a cell that contains a sample, plus a
+//!   holds only a band of nodes within [`PoissonOptions::band_cells`] cells of a cell that contains a sample, plus a
 //!   border layer — an adaptive refinement near the samples, stored as x-runs per grid row.
 //! - **Normal field.** Each sample splats its unit normal, weighted by the area it stands for (the inverse
 //!   of the local sample density), trilinearly onto the nodes of its *splat level*: the finest level at
@@ -41,9 +41,6 @@ use rayon::prelude::*;
 use solve::{CellScreening, NodeSamples, SampleStencil, System};
 use std::time::Instant;
 
-/// Cells of a sample's cell's neighbourhood (per side) that each band level holds.
-pub const BAND_CELLS: u32 = 2;
-
 /// The coarsest level solved (or `depth`, if smaller).
 const COARSEST_DEPTH: u32 = 4;
 
@@ -75,6 +72,9 @@ pub struct PoissonOptions {
     /// A level's solve stops once `‖r‖ ≤ tolerance · ‖b‖`. Default 1e-3 (tighter changes the surface by
     /// far less than its error).
     pub tolerance: f64,
+    /// Each band level holds the cells within this many cells of a cell that holds a sample (and a
+    /// border layer of nodes); the surface is extracted inside the finest band. Default 2, in `1..=8`.
+    pub band_cells: u32,
     /// Worker threads; 0 = all.
     pub threads: usize,
 }
@@ -90,6 +90,7 @@ impl Default for PoissonOptions {
             cg_iterations: 15,
             base_iterations: 400,
             tolerance: 1e-3,
+            band_cells: 2,
             threads: 0,
         }
     }
@@ -123,6 +124,9 @@ impl PoissonOptions {
         }
         if self.base_iterations == 0 {
             return bad("base_iterations", "must be at least 1");
+        }
+        if !(1..=8).contains(&self.band_cells) {
+            return bad("band_cells", "must be in 1..=8");
         }
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0 && self.tolerance < 1.0) {
             return bad("tolerance", "must be in [0, 1)");
@@ -161,6 +165,9 @@ pub struct LevelReport {
 /// What [`poisson`] did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PoissonReport {
+    /// The finest level used: `options.depth`, or less where the samples are too sparse for it (see
+    /// [`poisson`]).
+    pub depth: u32,
     /// Grid nodes over all levels.
     pub octree_nodes: usize,
     /// Nodes of the finest level.
@@ -190,6 +197,10 @@ pub struct PoissonReport {
 /// Returns a welded mesh with per-vertex normals (area-weighted, outward), colours (a trilinear,
 /// weighted average of nearby samples' colours) when `colors` is given, and faces counter-clockwise seen
 /// from outside (the side the normals point to). See the module docs for the method and `trim`.
+///
+/// The finest level is at most the depth at which the sparsest tenth of the samples are
+/// `band_cells + 1` cells apart (`report.depth` says which was used): deeper, the bands around
+/// neighbouring samples would not meet and the surface between them would have holes.
 pub fn poisson(
     positions: &[[f64; 3]],
     normals: &[[f32; 3]],
@@ -299,43 +310,75 @@ fn reconstruct(
 
     let base = depth.min(COARSEST_DEPTH);
     let dense_depth = depth.min(DENSE_DEPTH);
-    let levels: Vec<Level> = (base..=depth)
-        .map(|d| {
-            if d <= dense_depth {
-                Level::dense(d)
-            } else {
-                let res = 1u32 << d;
-                let mut cells: Vec<(u64, u32)> = points
-                    .par_iter()
-                    .map(|u| {
-                        let c = cell_of(u, res);
-                        (row_key(c[1], c[2]), c[0])
-                    })
-                    .collect();
-                cells.par_sort_unstable();
-                cells.dedup();
-                // Cell c has nodes c and c + 1; the band holds BAND_CELLS cells on each side plus a
-                // border layer of fixed nodes.
-                Level::band(d, cells, BAND_CELLS + 1, BAND_CELLS + 2)
-            }
-        })
-        .collect();
-    let level_at = |d: u32| &levels[(d - base) as usize];
+    let build_level = |d: u32| {
+        if d <= dense_depth {
+            Level::dense(d)
+        } else {
+            let res = 1u32 << d;
+            let mut cells: Vec<(u64, u32)> = points
+                .par_iter()
+                .map(|u| {
+                    let c = cell_of(u, res);
+                    (row_key(c[1], c[2]), c[0])
+                })
+                .collect();
+            cells.par_sort_unstable();
+            cells.dedup();
+            // Cell c has nodes c and c + 1; the band holds band_cells cells on each side plus a
+            // border layer of fixed nodes.
+            let band = options.band_cells;
+            Level::band(d, cells, band + 1, band + 2)
+        }
+    };
+    // Levels up to the kernel level K first: the density there decides how deep the bands can go.
+    let mut kernel_depth = depth.saturating_sub(2).max(base);
+    let mut levels: Vec<Level> = (base..=kernel_depth).map(build_level).collect();
     times.octree_s = start.elapsed().as_secs_f64();
 
-    // Sample density at the kernel level K.
+    // Sample density at the kernel level K: per node and at the samples.
     let t_setup = Instant::now();
-    let kernel_depth = depth.saturating_sub(2).max(base);
-    let kernel_level = level_at(kernel_depth);
-    let (kernel_density_nodes, sample_density) = {
-        let stencil = SampleStencil::new(kernel_level, &points);
-        let node_samples = NodeSamples::new(kernel_level.num_nodes, &stencil);
+    let density_at = |level: &Level| {
+        let stencil = SampleStencil::new(level, &points);
+        let node_samples = NodeSamples::new(level.num_nodes, &stencil);
         let ones = vec![1.0f32; num_samples];
         let nodes = node_samples.gather(&ones, 1);
         let at_samples = stencil.interpolate(&nodes);
-        (nodes, at_samples)
+        // A sample's own share of the density at itself, to measure its neighbours alone.
+        let own: Vec<f32> = stencil
+            .weights
+            .par_iter()
+            .map(|w| w.iter().map(|v| v * v).sum())
+            .collect();
+        (nodes, at_samples, own)
     };
     let log4 = |v: f64| v.max(1e-12).ln() / 4f64.ln();
+    // A band connects neighbouring samples only while they are at most about band_cells + 1 cells
+    // apart; deeper, the surface between them would fall outside every band (holes). At depth d the
+    // spacing is 2^(d − v) cells for a sample of density value v, so the finest level is capped where
+    // the sparsest tenth of the samples are still connected.
+    // The density is measured without each sample's own share: where the kernel is narrower than the
+    // spacing, a sample would otherwise mostly see itself.
+    let depth_cap = |kernel_depth: u32, at_samples: &[f32], own: &[f32]| {
+        let mut values: Vec<f64> = at_samples
+            .iter()
+            .zip(own)
+            .map(|(&c, &o)| kernel_depth as f64 + log4((c - o) as f64))
+            .collect();
+        let tenth = values.len() / 10;
+        let (_, sparse_value, _) = values.select_nth_unstable_by(tenth, f64::total_cmp);
+        let reach = ((options.band_cells + 1) as f64).log2();
+        (*sparse_value + reach).floor().max(base as f64) as u32
+    };
+    let (mut kernel_density_nodes, mut sample_density, mut own) =
+        density_at(&levels[levels.len() - 1]);
+    let mut cap = depth_cap(kernel_depth, &sample_density, &own);
+    if cap < kernel_depth {
+        // Too sparse even for the kernel level: measure the density at the capped level instead.
+        kernel_depth = cap;
+        levels.truncate((cap - base + 1) as usize);
+        (kernel_density_nodes, sample_density, own) = density_at(&levels[levels.len() - 1]);
+        cap = depth_cap(kernel_depth, &sample_density, &own).max(kernel_depth);
+    }
     let kernel_h = 1.0 / (1u64 << kernel_depth) as f64;
     // Per sample: the area it stands for (unit-cube units) and its splat level.
     let area: Vec<f64> = sample_density
@@ -351,7 +394,17 @@ fn reconstruct(
         .collect();
     times.setup_s += t_setup.elapsed().as_secs_f64();
 
+    let depth = depth.min(cap);
+    let t_octree = Instant::now();
+    for d in kernel_depth + 1..=depth {
+        levels.push(build_level(d));
+    }
+    times.octree_s += t_octree.elapsed().as_secs_f64();
+    let level_at = |d: u32| &levels[(d - base) as usize];
+    let splat_depth: Vec<u32> = splat_depth.into_iter().map(|s| s.min(depth)).collect();
+
     let mut report = PoissonReport {
+        depth,
         samples: num_samples,
         octree_nodes: levels.iter().map(|l| l.num_nodes).sum(),
         finest_nodes: level_at(depth).num_nodes,

@@ -186,6 +186,19 @@ fn torus_is_close_and_has_genus_one() {
 }
 
 #[test]
+fn sparse_samples_cap_the_depth_and_keep_the_mesh_closed() {
+    // 3000 samples are about 12 cells apart at depth 9: the bands could not meet there.
+    let (p, n) = sphere_samples(3_000, 0.0, 4);
+    let (mesh, report) = poisson(&p, &n, None, &options(9)).unwrap();
+    eprintln!("sparse: depth used {}", report.depth);
+    assert!(report.depth < 9);
+    assert_eq!(edge_defects(&mesh.faces), (0, 0));
+    assert_eq!(euler_characteristic(&mesh), 2);
+    let (mean, _) = sphere_errors(&mesh);
+    assert!(mean < 0.01, "mean {mean}");
+}
+
+#[test]
 fn noisy_sphere_still_gives_a_good_surface() {
     // Positions with 0.5 % radial noise and normals bent by about 1 % too.
     let (p, n) = sphere_samples(40_000, 0.005, 3);
@@ -327,6 +340,13 @@ fn options_are_validated() {
     assert_eq!(field(PoissonOptions { scale: 0.9, ..d() }), "scale");
     assert_eq!(
         field(PoissonOptions {
+            band_cells: 0,
+            ..d()
+        }),
+        "band_cells"
+    );
+    assert_eq!(
+        field(PoissonOptions {
             cg_iterations: 0,
             ..d()
         }),
@@ -446,6 +466,10 @@ fn bench_sphere_box() {
         trim: 0.0,
         threads,
         cg_iterations,
+        band_cells: std::env::var("POISSON_BENCH_BAND")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(2),
         tolerance: std::env::var("POISSON_BENCH_TOL")
             .ok()
             .and_then(|v| v.parse().ok())
