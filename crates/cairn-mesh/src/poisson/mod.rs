@@ -4,23 +4,29 @@
 //!
 //! The design, chosen for speed:
 //! - **Grid.** The points' bounding cube (enlarged by [`PoissonOptions::scale`]) is divided into `2^d`
-//!   cells per axis at levels `d = base..=depth`; the indicator χ lives on the grid nodes with trilinear
-//!   (degree-1 B-spline) interpolation. The base level (`min(depth, 6)`) holds every node; each finer level
-//!   holds only a band of nodes within [`PoissonOptions::band_cells`] cells of a cell that contains a sample, plus a
-//!   border layer — an adaptive refinement near the samples, stored as x-runs per grid row.
+//!   cells per axis at levels `d = 4..=depth`; the indicator χ lives on the grid nodes with trilinear
+//!   (degree-1 B-spline) interpolation. Levels up to 6 hold every node (the global inside/outside
+//!   structure); each finer level holds only a band of nodes within [`PoissonOptions::band_cells`] cells
+//!   of a cell that contains a sample, plus a border layer — an adaptive refinement near the samples,
+//!   stored as x-runs per grid row (contiguous, no pointers).
 //! - **Normal field.** Each sample splats its unit normal, weighted by the area it stands for (the inverse
 //!   of the local sample density), trilinearly onto the nodes of its *splat level*: the finest level at
 //!   which its neighbourhood holds about `samples_per_node` samples per cell, as PoissonRecon adapts its
 //!   splatting depth. Finer levels see a sample's field interpolated from its splat level.
 //! - **Screening.** Every sample adds `β χ(p)²` at every level, `β = point_weight · (area per sample) / h²`
 //!   (PoissonRecon's `α · 2^d` scaling), pulling χ to 0 at the samples.
-//! - **Solve.** Cascadic: the base level is solved by Jacobi-preconditioned conjugate gradients to
-//!   [`PoissonOptions::base_iterations`]; each finer level starts from the coarser solution interpolated,
-//!   keeps it on its band's border (Dirichlet) and runs [`PoissonOptions::cg_iterations`] more steps.
+//! - **Solve.** Cascadic, coarse to fine: each level starts from the coarser solution interpolated; the
+//!   dense levels run Jacobi-preconditioned conjugate gradients to [`PoissonOptions::tolerance`] (at
+//!   most [`PoissonOptions::base_iterations`] steps), each band level keeps the coarser solution on its
+//!   border (Dirichlet) and runs [`PoissonOptions::cg_iterations`] steps. Where cells hold several
+//!   samples the screening term is summed per cell (one 8×8 block per cell instead of one rank-one
+//!   term per sample).
 //! - **Surface.** Marching cubes over the finest band's cells at the iso-value = mean of χ at the samples,
 //!   one vertex per crossed grid edge (welded; edge-manifold; closed wherever the surface stays inside the
 //!   band, which it does for a closed, well-sampled input). Surface that Poisson would put further than the
-//!   band from every sample (hole fills) is not extracted.
+//!   band from every sample (fills of large holes in the sampling) is not extracted; so that gaps between
+//!   ordinary neighbours stay inside the band, the finest level is capped where the samples are too sparse
+//!   for the requested depth (see [`poisson`]).
 //! - **Trimming.** Each vertex carries a density value, `K + log₄ c`, where `c` is the kernel density of
 //!   samples at the vertex (trilinear splat of sample counts read back trilinearly) measured at level
 //!   `K = max(depth − 2, base)`: the octree depth at which a cell around the vertex would hold about one
@@ -60,7 +66,10 @@ pub struct PoissonOptions {
     /// smooth noisy clouds. Default 1.5, in `[1, 10⁶]`.
     pub samples_per_node: f64,
     /// Faces with a vertex whose density value (an octree depth estimate, see the module docs) is below
-    /// `trim` are removed; 0 keeps all. Default 10, COLMAP's `poisson_mesher` default.
+    /// `trim` are removed; 0 keeps all. Default 10, COLMAP's `poisson_mesher` default. The value grows
+    /// by 1 for each 4× more samples per area: 500 k points over a 3-unit scene give about 9 (Open3D's
+    /// density gives 8.9 on the same cloud), so the default keeps only clouds denser than that;
+    /// [`PoissonReport::density_median`] tells where a cloud's samples are.
     pub trim: f64,
     /// The bounding cube is the points' bounding box's largest side times `scale`. Default 1.1, as
     /// PoissonRecon.
@@ -444,19 +453,39 @@ fn reconstruct(
                     }
                 }
             });
-        let direct = node_samples.gather(&here_or_finer, 3);
-        let direct_exact = node_samples.gather(&exactly_here, 3);
+        // Gathers that would only add zeros are skipped (at the finest levels most samples splat
+        // coarser), and the finest level needs no field for a finer one.
+        let any_direct = splat_depth.par_iter().any(|&s| s >= d);
+        let any_exact = d < depth && splat_depth.par_iter().any(|&s| s == d);
+        let zeros = || vec![0.0f32; level.num_nodes * 3];
+        let direct = if any_direct {
+            node_samples.gather(&here_or_finer, 3)
+        } else {
+            zeros()
+        };
         let (field, next_frozen) = if d == base {
-            (direct, direct_exact)
+            let exact = if any_exact {
+                node_samples.gather(&exactly_here, 3)
+            } else {
+                zeros()
+            };
+            (direct, exact)
         } else {
             let coarse = level_at(d - 1);
             let frozen = level.prolong_from(coarse, &frozen_field, 3);
-            let field: Vec<f32> = frozen.par_iter().zip(&direct).map(|(a, b)| a + b).collect();
-            let next: Vec<f32> = frozen
-                .par_iter()
-                .zip(&direct_exact)
-                .map(|(a, b)| a + b)
-                .collect();
+            let next: Vec<f32> = if d == depth {
+                Vec::new()
+            } else if any_exact {
+                let exact = node_samples.gather(&exactly_here, 3);
+                frozen.par_iter().zip(&exact).map(|(a, b)| a + b).collect()
+            } else {
+                frozen.clone()
+            };
+            let field: Vec<f32> = if any_direct {
+                frozen.par_iter().zip(&direct).map(|(a, b)| a + b).collect()
+            } else {
+                frozen
+            };
             (field, next)
         };
         frozen_field = next_frozen;
@@ -469,7 +498,13 @@ fn reconstruct(
         } else {
             level.prolong_from(level_at(d - 1), &chi, 1)
         };
-        let cells = CellScreening::new(level.num_nodes, &stencil, &beta);
+        // Summing per cell pays where cells hold several samples, so not in bands with more nodes than
+        // samples.
+        let cells = if 2 * num_samples > level.num_nodes {
+            CellScreening::new(level.num_nodes, &stencil, &beta)
+        } else {
+            None
+        };
         let system = System {
             level,
             stencil: &stencil,

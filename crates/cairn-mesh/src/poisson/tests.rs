@@ -126,8 +126,9 @@ fn sphere_is_close_closed_and_outward() {
         mesh.num_vertices(),
         mesh.num_faces()
     );
-    assert!(mean < 0.01, "mean distance {mean} radii");
-    assert!(max < 0.03, "max distance {max} radii");
+    // Measured: mean 0.03 %, max 0.2 % of the radius (a depth-7 cell is 1.7 % of it).
+    assert!(mean < 0.002, "mean distance {mean} radii");
+    assert!(max < 0.01, "max distance {max} radii");
     assert_eq!(edge_defects(&mesh.faces), (0, 0), "not closed / oriented");
     assert_eq!(euler_characteristic(&mesh), 2);
     assert_eq!(outward_fraction(&mesh, |m| sub(m, CENTRE)), 1.0);
@@ -174,8 +175,9 @@ fn torus_is_close_and_has_genus_one() {
     let mean = d.iter().sum::<f64>() / d.len() as f64;
     let max = d.iter().cloned().fold(0.0, f64::max);
     eprintln!("torus: mean {mean:.5} max {max:.5}");
-    assert!(mean < 0.01 * small, "mean {mean}");
-    assert!(max < 0.05 * small, "max {max}");
+    // Measured: mean 0.06 %, max 0.5 % of the tube radius.
+    assert!(mean < 0.005 * small, "mean {mean}");
+    assert!(max < 0.02 * small, "max {max}");
     assert_eq!(edge_defects(&mesh.faces), (0, 0));
     assert_eq!(euler_characteristic(&mesh), 0);
     let outward = outward_fraction(&mesh, |m| {
@@ -209,8 +211,9 @@ fn noisy_sphere_still_gives_a_good_surface() {
     let (mesh, _) = poisson(&p, &n, None, &opts).unwrap();
     let (mean, max) = sphere_errors(&mesh);
     eprintln!("noisy sphere: mean {mean:.5} max {max:.5}");
-    assert!(mean < 0.01, "mean {mean}");
-    assert!(max < 0.04, "max {max}");
+    // Measured: mean 0.16 %, max 1 % of the radius.
+    assert!(mean < 0.005, "mean {mean}");
+    assert!(max < 0.03, "max {max}");
     assert_eq!(edge_defects(&mesh.faces), (0, 0));
     assert_eq!(euler_characteristic(&mesh), 2);
 }
