@@ -201,6 +201,25 @@ fn sparse_samples_cap_the_depth_and_keep_the_mesh_closed() {
 }
 
 #[test]
+fn uneven_sampling_gives_an_even_surface() {
+    // One hemisphere sampled 4× more densely than the other: the area weights keep the surface round.
+    let (all, all_n) = sphere_samples(40_000, 0.0, 6);
+    let (p, n): (Vec<_>, Vec<_>) = all
+        .into_iter()
+        .zip(all_n)
+        .enumerate()
+        .filter(|(i, (q, _))| q[0] > CENTRE[0] || i % 4 == 0)
+        .map(|(_, v)| v)
+        .unzip();
+    let (mesh, _) = poisson(&p, &n, None, &options(7)).unwrap();
+    let (mean, max) = sphere_errors(&mesh);
+    eprintln!("uneven: mean {mean:.5} max {max:.5}");
+    assert!(mean < 0.002, "mean {mean}");
+    assert!(max < 0.01, "max {max}");
+    assert_eq!(edge_defects(&mesh.faces), (0, 0));
+}
+
+#[test]
 fn noisy_sphere_still_gives_a_good_surface() {
     // Positions with 0.5 % radial noise and normals bent by about 1 % too.
     let (p, n) = sphere_samples(40_000, 0.005, 3);
