@@ -202,6 +202,55 @@ impl RawMesh {
             .retain(|f| f.iter().all(|&v| values[v as usize] >= threshold));
     }
 
+    /// Drops the connected pieces (faces joined through shared vertices) whose area is below
+    /// `ratio` times the whole mesh's area, as PoissonRecon's SurfaceTrimmer does with `--aRatio`.
+    pub fn remove_small_pieces(&mut self, ratio: f64) {
+        let n = self.positions.len();
+        let mut parent: Vec<u32> = (0..n as u32).collect();
+        fn root(parent: &mut [u32], mut v: u32) -> u32 {
+            while parent[v as usize] != v {
+                let up = parent[parent[v as usize] as usize];
+                parent[v as usize] = up;
+                v = up;
+            }
+            v
+        }
+        for f in &self.faces {
+            let a = root(&mut parent, f[0]);
+            for &v in &f[1..] {
+                let b = root(&mut parent, v);
+                if a != b {
+                    parent[b as usize] = a;
+                }
+            }
+        }
+        let area = |f: &[u32; 3]| {
+            let [a, b, c] = f.map(|v| self.positions[v as usize]);
+            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let x = [
+                u[1] * w[2] - u[2] * w[1],
+                u[2] * w[0] - u[0] * w[2],
+                u[0] * w[1] - u[1] * w[0],
+            ];
+            0.5 * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
+        };
+        let mut piece_area = vec![0.0f64; n];
+        let mut total = 0.0;
+        let roots: Vec<u32> = self.faces.iter().map(|f| root(&mut parent, f[0])).collect();
+        for (f, &r) in self.faces.iter().zip(&roots) {
+            let a = area(f);
+            piece_area[r as usize] += a;
+            total += a;
+        }
+        let keep: Vec<bool> = roots
+            .iter()
+            .map(|&r| piece_area[r as usize] >= ratio * total)
+            .collect();
+        let mut k = keep.iter();
+        self.faces.retain(|_| *k.next().unwrap_or(&true));
+    }
+
     /// Drops the vertices no face uses.
     pub fn compact(&mut self) {
         let mut remap = vec![u32::MAX; self.positions.len()];
@@ -239,5 +288,33 @@ impl RawMesh {
                 *v = remap[*v as usize];
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_pieces_are_removed() {
+        // A unit square (two triangles) and a far, tiny triangle.
+        let mut mesh = RawMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [5.0, 5.0, 5.0],
+                [5.01, 5.0, 5.0],
+                [5.0, 5.01, 5.0],
+            ],
+            values: vec![0.0; 7],
+            colors: None,
+            faces: vec![[0, 1, 2], [0, 2, 3], [4, 5, 6]],
+        };
+        mesh.remove_small_pieces(0.001);
+        assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3]]);
+        mesh.compact();
+        assert_eq!(mesh.positions.len(), 4);
     }
 }

@@ -32,9 +32,10 @@
 //!   `K = max(depth − 2, base)`: the octree depth at which a cell around the vertex would hold about one
 //!   sample (a cell at depth `k` holds `c · 4^(K−k)` samples of a surface). This is the "depth estimate"
 //!   that PoissonRecon writes as the vertex `value` and that COLMAP's `trim` is compared to. With
-//!   `trim > 0` every face with a vertex whose value is below `trim` is removed (PoissonRecon's
-//!   SurfaceTrimmer removes the same vertices but also clips faces along the contour and drops small
-//!   islands; this does neither).
+//!   `trim > 0` every face with a vertex whose value is below `trim` is removed, then every connected
+//!   piece smaller than [`PoissonOptions::trim_island_ratio`] of the rest (PoissonRecon's SurfaceTrimmer
+//!   removes the same vertices and pieces, but also clips the faces that straddle the threshold, which
+//!   this does not).
 
 mod extract;
 mod grid;
@@ -71,6 +72,10 @@ pub struct PoissonOptions {
     /// density gives 8.9 on the same cloud), so the default keeps only clouds denser than that;
     /// [`PoissonReport::density_median`] tells where a cloud's samples are.
     pub trim: f64,
+    /// With `trim > 0`, the pieces left whose area is below this fraction of the trimmed mesh's are
+    /// removed too (PoissonRecon's SurfaceTrimmer `--aRatio`, whose default this is). Default 0.001, in
+    /// `[0, 1]`.
+    pub trim_island_ratio: f64,
     /// The bounding cube is the points' bounding box's largest side times `scale`. Default 1.1, as
     /// PoissonRecon.
     pub scale: f64,
@@ -95,6 +100,7 @@ impl Default for PoissonOptions {
             point_weight: 4.0,
             samples_per_node: 1.5,
             trim: 10.0,
+            trim_island_ratio: 0.001,
             scale: 1.1,
             cg_iterations: 15,
             base_iterations: 400,
@@ -124,6 +130,9 @@ impl PoissonOptions {
         }
         if !(self.trim.is_finite() && self.trim >= 0.0) {
             return bad("trim", "must be finite and >= 0");
+        }
+        if !(self.trim_island_ratio.is_finite() && (0.0..=1.0).contains(&self.trim_island_ratio)) {
+            return bad("trim_island_ratio", "must be in [0, 1]");
         }
         if !(self.scale.is_finite() && self.scale >= 1.0 && self.scale <= 100.0) {
             return bad("scale", "must be in [1, 100]");
@@ -605,6 +614,9 @@ fn reconstruct(
     }
     if options.trim > 0.0 {
         raw.trim(options.trim as f32);
+        if options.trim_island_ratio > 0.0 {
+            raw.remove_small_pieces(options.trim_island_ratio);
+        }
         raw.compact();
     }
     let world: Vec<[f64; 3]> = raw

@@ -362,6 +362,13 @@ fn options_are_validated() {
     assert_eq!(field(PoissonOptions { scale: 0.9, ..d() }), "scale");
     assert_eq!(
         field(PoissonOptions {
+            trim_island_ratio: 2.0,
+            ..d()
+        }),
+        "trim_island_ratio"
+    );
+    assert_eq!(
+        field(PoissonOptions {
             band_cells: 0,
             ..d()
         }),
