@@ -420,6 +420,33 @@ fn bad_input_is_an_error_not_a_panic() {
         .collect();
     let flat_n = vec![[0.0f32, 0.0, 1.0]; 400];
     assert!(poisson(&flat, &flat_n, None, &options(4)).is_ok());
+    // Tiny and degenerate clouds at the default depth run (the depth is capped) without panicking.
+    let four = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let four_n = [
+        [-1.0f32, -1.0, -1.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let defaults = PoissonOptions {
+        threads: 1,
+        ..PoissonOptions::default()
+    };
+    let (_, report) = poisson(&four, &four_n, None, &defaults).unwrap();
+    assert!(report.depth < 10);
+    let line: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
+    let line_n = vec![[0.0f32, 1.0, 0.0]; 100];
+    assert!(poisson(&line, &line_n, None, &defaults).is_ok());
+    let far: Vec<[f64; 3]> = flat
+        .iter()
+        .map(|q| [q[0] + 1e7, q[1] - 1e7, q[2]])
+        .collect();
+    assert!(poisson(&far, &flat_n, None, &defaults).is_ok());
 }
 
 /// A sphere (radius 1 at the origin) and a box beside it, sampled uniformly by area.
