@@ -95,26 +95,59 @@ impl Level {
     /// The nodes within `lo` below and `hi` above (per axis, in nodes) of the given cells
     /// (`(row_key, x)` per cell, any order, duplicates allowed).
     pub fn band(depth: u32, cells: Vec<(u64, u32)>, lo: u32, hi: u32) -> Self {
+        let intervals = cells.into_iter().map(|(k, x)| (k, x, x + 1)).collect();
+        Self::band_groups(depth, vec![(intervals, lo, hi)])
+    }
+
+    /// The union of bands: per group, the nodes within `lo` below and `hi` above of its x-intervals
+    /// (`(row_key, x0, x1)`, x1 exclusive).
+    pub fn band_groups(depth: u32, groups: Vec<(Vec<(u64, u32, u32)>, u32, u32)>) -> Self {
         let res = 1u32 << depth;
-        let x_dilated: Vec<(u64, u32, u32)> = cells
-            .into_par_iter()
-            .map(|(k, x)| (k, x.saturating_sub(lo), (x + hi + 1).min(res + 1)))
-            .collect();
-        let mut intervals = merge_intervals(x_dilated);
-        for shift in [0u32, 32] {
-            let spread: Vec<(u64, u32, u32)> = intervals
-                .par_iter()
-                .flat_map_iter(|&(k, a, b)| {
-                    let c = ((k >> shift) & 0xffff_ffff) as u32;
-                    let other = k & !(0xffff_ffffu64 << shift);
-                    let from = c.saturating_sub(lo);
-                    let to = (c + hi).min(res);
-                    (from..=to).map(move |v| (other | ((v as u64) << shift), a, b))
-                })
+        let mut all: Vec<(u64, u32, u32)> = Vec::new();
+        for (seeds, lo, hi) in groups {
+            if seeds.is_empty() {
+                continue;
+            }
+            let x_dilated: Vec<(u64, u32, u32)> = seeds
+                .into_par_iter()
+                .map(|(k, a, b)| (k, a.saturating_sub(lo), (b + hi).min(res + 1)))
                 .collect();
-            intervals = merge_intervals(spread);
+            let mut intervals = merge_intervals(x_dilated);
+            for shift in [0u32, 32] {
+                let spread: Vec<(u64, u32, u32)> = intervals
+                    .par_iter()
+                    .flat_map_iter(|&(k, a, b)| {
+                        let c = ((k >> shift) & 0xffff_ffff) as u32;
+                        let other = k & !(0xffff_ffffu64 << shift);
+                        let from = c.saturating_sub(lo);
+                        let to = (c + hi).min(res);
+                        (from..=to).map(move |v| (other | ((v as u64) << shift), a, b))
+                    })
+                    .collect();
+                intervals = merge_intervals(spread);
+            }
+            all.extend(intervals);
         }
-        Self::from_intervals(depth, intervals)
+        Self::from_intervals(depth, merge_intervals(all))
+    }
+
+    /// Seeds (x-intervals of nodes at `depth - 1`) whose band holds every coarse node that this
+    /// level's nodes interpolate from.
+    pub fn coarse_cover(&self) -> Vec<(u64, u32, u32)> {
+        let mut out = Vec::with_capacity(self.runs.len() * 4);
+        for r in 0..self.num_rows() {
+            let key = self.row_keys[r];
+            let (y, z) = ((key & 0xffff_ffff) as u32, (key >> 32) as u32);
+            for run in self.row_runs(r) {
+                let (a, b) = (run.x0 / 2, (run.x1 - 1).div_ceil(2) + 1);
+                for cz in [z / 2, z.div_ceil(2)] {
+                    for cy in [y / 2, y.div_ceil(2)] {
+                        out.push((row_key(cy, cz), a, b));
+                    }
+                }
+            }
+        }
+        out
     }
 
     fn from_intervals(depth: u32, intervals: Vec<(u64, u32, u32)>) -> Self {

@@ -8,7 +8,9 @@
 //!   (degree-1 B-spline) interpolation. Levels up to 6 hold every node (the global inside/outside
 //!   structure); each finer level holds only a band of nodes within [`PoissonOptions::band_cells`] cells
 //!   of a cell that contains a sample, plus a border layer — an adaptive refinement near the samples,
-//!   stored as x-runs per grid row (contiguous, no pointers).
+//!   stored as x-runs per grid row (contiguous, no pointers). Around a sample whose neighbours are
+//!   further apart than that (leave-one-out kernel density), the band widens by the spacing (at most
+//!   16 cells), and every band holds the nodes the next finer level interpolates from.
 //! - **Normal field.** Each sample splats its unit normal, weighted by the area it stands for (the inverse
 //!   of the local sample density), trilinearly onto the nodes of its *splat level*: the finest level at
 //!   which its neighbourhood holds about `samples_per_node` samples per cell, as PoissonRecon adapts its
@@ -24,9 +26,9 @@
 //! - **Surface.** Marching cubes over the finest band's cells at the iso-value = mean of χ at the samples,
 //!   one vertex per crossed grid edge (welded; edge-manifold; closed wherever the surface stays inside the
 //!   band, which it does for a closed, well-sampled input). Surface that Poisson would put further than the
-//!   band from every sample (fills of large holes in the sampling) is not extracted; so that gaps between
-//!   ordinary neighbours stay inside the band, the finest level is capped where the samples are too sparse
-//!   for the requested depth (see [`poisson`]).
+//!   band from every sample (fills of large holes in the sampling) is not extracted; the bands widen
+//!   around sparse samples so that the surface between neighbours stays inside, and the finest level is
+//!   capped where the samples are too sparse for the requested depth (see [`poisson`]).
 //! - **Trimming.** Each vertex carries a density value, `K + log₄ c`, where `c` is the kernel density of
 //!   samples at the vertex (trilinear splat of sample counts read back trilinearly) measured at level
 //!   `K = max(depth − 2, base)`: the octree depth at which a cell around the vertex would hold about one
@@ -50,6 +52,9 @@ use std::time::Instant;
 
 /// The coarsest level solved (or `depth`, if smaller).
 const COARSEST_DEPTH: u32 = 4;
+
+/// At most this many cells are added to a band around a sample whose neighbours are far apart.
+const MAX_WIDEN_CELLS: u32 = 16;
 
 /// Levels up to this one hold every node (the global inside/outside structure); finer ones hold bands.
 const DENSE_DEPTH: u32 = 6;
@@ -413,9 +418,56 @@ fn reconstruct(
     times.setup_s += t_setup.elapsed().as_secs_f64();
 
     let depth = depth.min(cap);
+    // The band levels, finest first: around a sample whose neighbours are further apart than the band
+    // reaches, the band widens by that spacing (so the surface between them stays inside), and each
+    // level also holds every node that the next finer level interpolates from.
     let t_octree = Instant::now();
-    for d in kernel_depth + 1..=depth {
-        levels.push(build_level(d));
+    let loo_values: Vec<f64> = sample_density
+        .par_iter()
+        .zip(&own)
+        .map(|(&c, &o)| kernel_depth as f64 + log4((c - o) as f64))
+        .collect();
+    levels.truncate((dense_depth - base + 1) as usize);
+    for d in base + levels.len() as u32..=dense_depth.min(depth) {
+        levels.push(Level::dense(d));
+    }
+    let band = options.band_cells;
+    let mut bands: Vec<Level> = Vec::new();
+    for d in (dense_depth + 1..=depth).rev() {
+        let res = 1u32 << d;
+        let mut seeds: Vec<(u32, u64, u32)> = points
+            .par_iter()
+            .zip(&loo_values)
+            .map(|(u, &v)| {
+                let spacing = (d as f64 - v).exp2();
+                let widen = if spacing <= (band + 1) as f64 {
+                    0
+                } else {
+                    (spacing.ceil() as u32).min(MAX_WIDEN_CELLS)
+                };
+                let c = cell_of(u, res);
+                (widen, row_key(c[1], c[2]), c[0])
+            })
+            .collect();
+        seeds.par_sort_unstable();
+        seeds.dedup();
+        let mut groups: Vec<(Vec<(u64, u32, u32)>, u32, u32)> = Vec::new();
+        for chunk in seeds.chunk_by(|a, b| a.0 == b.0) {
+            let widen = chunk[0].0;
+            let cells = chunk.iter().map(|&(_, k, x)| (k, x, x + 1)).collect();
+            // Cell c has nodes c and c + 1; the band holds band + widen cells on each side plus a
+            // border layer of fixed nodes.
+            groups.push((cells, band + widen + 1, band + widen + 2));
+        }
+        if let Some(finer) = bands.last() {
+            groups.push((finer.coarse_cover(), 1, 1));
+        }
+        bands.push(Level::band_groups(d, groups));
+    }
+    levels.extend(bands.into_iter().rev());
+    if kernel_depth > dense_depth {
+        // The kernel level was rebuilt: its nodes are numbered anew.
+        (kernel_density_nodes, _, _) = density_at(&levels[(kernel_depth - base) as usize]);
     }
     times.octree_s += t_octree.elapsed().as_secs_f64();
     let level_at = |d: u32| &levels[(d - base) as usize];

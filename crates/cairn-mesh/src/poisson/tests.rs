@@ -202,13 +202,14 @@ fn sparse_samples_cap_the_depth_and_keep_the_mesh_closed() {
 
 #[test]
 fn uneven_sampling_gives_an_even_surface() {
-    // One hemisphere sampled 4× more densely than the other: the area weights keep the surface round.
+    // One hemisphere sampled 8× more densely than the other: the area weights keep the surface round,
+    // and the bands widen around the sparse samples so that the surface between them is kept.
     let (all, all_n) = sphere_samples(40_000, 0.0, 6);
     let (p, n): (Vec<_>, Vec<_>) = all
         .into_iter()
         .zip(all_n)
         .enumerate()
-        .filter(|(i, (q, _))| q[0] > CENTRE[0] || i % 4 == 0)
+        .filter(|(i, (q, _))| q[0] > CENTRE[0] || i % 8 == 0)
         .map(|(_, v)| v)
         .unzip();
     let (mesh, _) = poisson(&p, &n, None, &options(7)).unwrap();
