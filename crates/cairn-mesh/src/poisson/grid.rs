@@ -8,6 +8,9 @@ use rayon::prelude::*;
 /// No such node.
 pub(crate) const NONE: u32 = u32::MAX;
 
+/// Seeds of a band: x-intervals `(row_key, x0, x1)` and the nodes to add below and above them.
+pub(crate) type BandSeeds = (Vec<(u64, u32, u32)>, u32, u32);
+
 /// Nodes `x0..x1` of a row are the nodes `base..base + (x1 - x0)`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Run {
@@ -101,7 +104,7 @@ impl Level {
 
     /// The union of bands: per group, the nodes within `lo` below and `hi` above of its x-intervals
     /// (`(row_key, x0, x1)`, x1 exclusive).
-    pub fn band_groups(depth: u32, groups: Vec<(Vec<(u64, u32, u32)>, u32, u32)>) -> Self {
+    pub fn band_groups(depth: u32, groups: Vec<BandSeeds>) -> Self {
         let res = 1u32 << depth;
         let mut all: Vec<(u64, u32, u32)> = Vec::new();
         for (seeds, lo, hi) in groups {

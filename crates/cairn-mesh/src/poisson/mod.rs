@@ -45,7 +45,7 @@ mod solve;
 
 use crate::marching_cubes::vertex_normals;
 use crate::{MeshError, TriangleMesh};
-use grid::{Level, row_key};
+use grid::{BandSeeds, Level, row_key};
 use rayon::prelude::*;
 use solve::{CellScreening, NodeSamples, SampleStencil, System};
 use std::time::Instant;
@@ -451,7 +451,7 @@ fn reconstruct(
             .collect();
         seeds.par_sort_unstable();
         seeds.dedup();
-        let mut groups: Vec<(Vec<(u64, u32, u32)>, u32, u32)> = Vec::new();
+        let mut groups: Vec<BandSeeds> = Vec::new();
         for chunk in seeds.chunk_by(|a, b| a.0 == b.0) {
             let widen = chunk[0].0;
             let cells = chunk.iter().map(|&(_, k, x)| (k, x, x + 1)).collect();
