@@ -4,31 +4,40 @@
 //!
 //! The design, chosen for speed:
 //! - **Grid.** The points' bounding cube (enlarged by [`PoissonOptions::scale`]) is divided into `2^d`
-//!   cells per axis at levels `d = base..=depth`; the indicator χ lives on the grid nodes with trilinear
-//!   (degree-1 B-spline) interpolation. The base level (`min(depth, 6)`) holds every node; each finer level
-//!   holds only a band of nodes within [`BAND_CELLS`] cells of a cell that contains a sample, plus a
-//!   border layer — an adaptive refinement near the samples, stored as x-runs per grid row.
+//!   cells per axis at levels `d = 4..=depth`; the indicator χ lives on the grid nodes with trilinear
+//!   (degree-1 B-spline) interpolation. Levels up to 6 hold every node (the global inside/outside
+//!   structure); each finer level holds only a band of nodes within [`PoissonOptions::band_cells`] cells
+//!   of a cell that contains a sample, plus a border layer — an adaptive refinement near the samples,
+//!   stored as x-runs per grid row (contiguous, no pointers). Around a sample whose neighbours are
+//!   further apart than that (leave-one-out kernel density), the band widens by the spacing (at most
+//!   16 cells), and every band holds the nodes the next finer level interpolates from.
 //! - **Normal field.** Each sample splats its unit normal, weighted by the area it stands for (the inverse
 //!   of the local sample density), trilinearly onto the nodes of its *splat level*: the finest level at
 //!   which its neighbourhood holds about `samples_per_node` samples per cell, as PoissonRecon adapts its
 //!   splatting depth. Finer levels see a sample's field interpolated from its splat level.
 //! - **Screening.** Every sample adds `β χ(p)²` at every level, `β = point_weight · (area per sample) / h²`
 //!   (PoissonRecon's `α · 2^d` scaling), pulling χ to 0 at the samples.
-//! - **Solve.** Cascadic: the base level is solved by Jacobi-preconditioned conjugate gradients to
-//!   [`PoissonOptions::base_iterations`]; each finer level starts from the coarser solution interpolated,
-//!   keeps it on its band's border (Dirichlet) and runs [`PoissonOptions::cg_iterations`] more steps.
+//! - **Solve.** Cascadic, coarse to fine: each level starts from the coarser solution interpolated; the
+//!   dense levels run Jacobi-preconditioned conjugate gradients to [`PoissonOptions::tolerance`] (at
+//!   most [`PoissonOptions::base_iterations`] steps), each band level keeps the coarser solution on its
+//!   border (Dirichlet) and runs [`PoissonOptions::cg_iterations`] steps. Where cells hold several
+//!   samples the screening term is summed per cell (one 8×8 block per cell instead of one rank-one
+//!   term per sample).
 //! - **Surface.** Marching cubes over the finest band's cells at the iso-value = mean of χ at the samples,
 //!   one vertex per crossed grid edge (welded; edge-manifold; closed wherever the surface stays inside the
 //!   band, which it does for a closed, well-sampled input). Surface that Poisson would put further than the
-//!   band from every sample (hole fills) is not extracted.
+//!   band from every sample (fills of large holes in the sampling) is not extracted; the bands widen
+//!   around sparse samples so that the surface between neighbours stays inside, and the finest level is
+//!   capped where the samples are too sparse for the requested depth (see [`poisson`]).
 //! - **Trimming.** Each vertex carries a density value, `K + log₄ c`, where `c` is the kernel density of
 //!   samples at the vertex (trilinear splat of sample counts read back trilinearly) measured at level
 //!   `K = max(depth − 2, base)`: the octree depth at which a cell around the vertex would hold about one
 //!   sample (a cell at depth `k` holds `c · 4^(K−k)` samples of a surface). This is the "depth estimate"
 //!   that PoissonRecon writes as the vertex `value` and that COLMAP's `trim` is compared to. With
-//!   `trim > 0` every face with a vertex whose value is below `trim` is removed (PoissonRecon's
-//!   SurfaceTrimmer removes the same vertices but also clips faces along the contour and drops small
-//!   islands; this does neither).
+//!   `trim > 0` every face with a vertex whose value is below `trim` is removed, then every connected
+//!   piece smaller than [`PoissonOptions::trim_island_ratio`] of the rest (PoissonRecon's SurfaceTrimmer
+//!   removes the same vertices and pieces, but also clips the faces that straddle the threshold, which
+//!   this does not).
 
 mod extract;
 mod grid;
@@ -36,16 +45,19 @@ mod solve;
 
 use crate::marching_cubes::vertex_normals;
 use crate::{MeshError, TriangleMesh};
-use grid::{Level, row_key};
+use grid::{BandSeeds, Level, row_key};
 use rayon::prelude::*;
-use solve::{NodeSamples, SampleStencil, System};
+use solve::{CellScreening, NodeSamples, SampleStencil, System};
 use std::time::Instant;
 
-/// Cells of a sample's cell's neighbourhood (per side) that each band level holds.
-pub const BAND_CELLS: u32 = 2;
+/// The coarsest level solved (or `depth`, if smaller).
+const COARSEST_DEPTH: u32 = 4;
 
-/// The level that holds every node (or `depth`, if smaller).
-const BASE_DEPTH: u32 = 6;
+/// At most this many cells are added to a band around a sample whose neighbours are far apart.
+const MAX_WIDEN_CELLS: u32 = 16;
+
+/// Levels up to this one hold every node (the global inside/outside structure); finer ones hold bands.
+const DENSE_DEPTH: u32 = 6;
 
 /// Options of [`poisson`].
 #[derive(Clone, Debug, PartialEq)]
@@ -60,17 +72,28 @@ pub struct PoissonOptions {
     /// smooth noisy clouds. Default 1.5, in `[1, 10⁶]`.
     pub samples_per_node: f64,
     /// Faces with a vertex whose density value (an octree depth estimate, see the module docs) is below
-    /// `trim` are removed; 0 keeps all. Default 10, COLMAP's `poisson_mesher` default.
+    /// `trim` are removed; 0 keeps all. Default 10, COLMAP's `poisson_mesher` default. The value grows
+    /// by 1 for each 4× more samples per area: 500 k points over a 3-unit scene give about 9 (Open3D's
+    /// density gives 8.9 on the same cloud), so the default keeps only clouds denser than that;
+    /// [`PoissonReport::density_median`] tells where a cloud's samples are.
     pub trim: f64,
+    /// With `trim > 0`, the pieces left whose area is below this fraction of the trimmed mesh's are
+    /// removed too (PoissonRecon's SurfaceTrimmer `--aRatio`, whose default this is). Default 0.001, in
+    /// `[0, 1]`.
+    pub trim_island_ratio: f64,
     /// The bounding cube is the points' bounding box's largest side times `scale`. Default 1.1, as
     /// PoissonRecon.
     pub scale: f64,
-    /// Conjugate-gradient steps at each level above the base. Default 30.
+    /// Conjugate-gradient steps at each level above the base. Default 15.
     pub cg_iterations: usize,
     /// At most this many conjugate-gradient steps at the base level. Default 400.
     pub base_iterations: usize,
-    /// A level's solve stops once `‖r‖ ≤ tolerance · ‖b‖`. Default 1e-5.
+    /// A level's solve stops once `‖r‖ ≤ tolerance · ‖b‖`. Default 1e-3 (tighter changes the surface by
+    /// far less than its error).
     pub tolerance: f64,
+    /// Each band level holds the cells within this many cells of a cell that holds a sample (and a
+    /// border layer of nodes); the surface is extracted inside the finest band. Default 2, in `1..=8`.
+    pub band_cells: u32,
     /// Worker threads; 0 = all.
     pub threads: usize,
 }
@@ -82,10 +105,12 @@ impl Default for PoissonOptions {
             point_weight: 4.0,
             samples_per_node: 1.5,
             trim: 10.0,
+            trim_island_ratio: 0.001,
             scale: 1.1,
-            cg_iterations: 30,
+            cg_iterations: 15,
             base_iterations: 400,
-            tolerance: 1e-5,
+            tolerance: 1e-3,
+            band_cells: 2,
             threads: 0,
         }
     }
@@ -111,6 +136,9 @@ impl PoissonOptions {
         if !(self.trim.is_finite() && self.trim >= 0.0) {
             return bad("trim", "must be finite and >= 0");
         }
+        if !(self.trim_island_ratio.is_finite() && (0.0..=1.0).contains(&self.trim_island_ratio)) {
+            return bad("trim_island_ratio", "must be in [0, 1]");
+        }
         if !(self.scale.is_finite() && self.scale >= 1.0 && self.scale <= 100.0) {
             return bad("scale", "must be in [1, 100]");
         }
@@ -119,6 +147,9 @@ impl PoissonOptions {
         }
         if self.base_iterations == 0 {
             return bad("base_iterations", "must be at least 1");
+        }
+        if !(1..=8).contains(&self.band_cells) {
+            return bad("band_cells", "must be in 1..=8");
         }
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0 && self.tolerance < 1.0) {
             return bad("tolerance", "must be in [0, 1)");
@@ -141,9 +172,25 @@ pub struct PoissonTimes {
     pub total_s: f64,
 }
 
+/// One level of the solve.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LevelReport {
+    pub depth: u32,
+    pub nodes: usize,
+    pub iterations: usize,
+    /// `‖b − A x‖ / ‖b‖` after the level's solve.
+    pub residual: f64,
+    /// Stencils, normal field and right-hand side.
+    pub setup_s: f64,
+    pub solve_s: f64,
+}
+
 /// What [`poisson`] did.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct PoissonReport {
+    /// The finest level used: `options.depth`, or less where the samples are too sparse for it (see
+    /// [`poisson`]).
+    pub depth: u32,
     /// Grid nodes over all levels.
     pub octree_nodes: usize,
     /// Nodes of the finest level.
@@ -154,11 +201,16 @@ pub struct PoissonReport {
     pub residual: f64,
     /// The indicator's iso-value (mean at the samples).
     pub iso_value: f64,
+    /// The median density value (see the module docs) of the untrimmed mesh's vertices: where the
+    /// samples are typical. A `trim` one below it removes regions with a quarter of the typical density.
+    pub density_median: f64,
     /// Vertices and faces before trimming.
     pub untrimmed_vertices: usize,
     pub untrimmed_faces: usize,
     /// Samples used (all those given).
     pub samples: usize,
+    /// Per level, coarse to fine.
+    pub levels: Vec<LevelReport>,
     pub times_s: PoissonTimes,
 }
 
@@ -168,6 +220,10 @@ pub struct PoissonReport {
 /// Returns a welded mesh with per-vertex normals (area-weighted, outward), colours (a trilinear,
 /// weighted average of nearby samples' colours) when `colors` is given, and faces counter-clockwise seen
 /// from outside (the side the normals point to). See the module docs for the method and `trim`.
+///
+/// The finest level is at most the depth at which the sparsest tenth of the samples are
+/// `band_cells + 1` cells apart (`report.depth` says which was used): deeper, the bands around
+/// neighbouring samples would not meet and the surface between them would have holes.
 pub fn poisson(
     positions: &[[f64; 3]],
     normals: &[[f32; 3]],
@@ -275,44 +331,77 @@ fn reconstruct(
         .collect();
     let num_samples = points.len();
 
-    let base = depth.min(BASE_DEPTH);
-    let levels: Vec<Level> = (base..=depth)
-        .map(|d| {
-            if d == base {
-                Level::dense(d)
-            } else {
-                let res = 1u32 << d;
-                let mut cells: Vec<(u64, u32)> = points
-                    .par_iter()
-                    .map(|u| {
-                        let c = cell_of(u, res);
-                        (row_key(c[1], c[2]), c[0])
-                    })
-                    .collect();
-                cells.par_sort_unstable();
-                cells.dedup();
-                // Cell c has nodes c and c + 1; the band holds BAND_CELLS cells on each side plus a
-                // border layer of fixed nodes.
-                Level::band(d, cells, BAND_CELLS + 1, BAND_CELLS + 2)
-            }
-        })
-        .collect();
-    let level_at = |d: u32| &levels[(d - base) as usize];
+    let base = depth.min(COARSEST_DEPTH);
+    let dense_depth = depth.min(DENSE_DEPTH);
+    let build_level = |d: u32| {
+        if d <= dense_depth {
+            Level::dense(d)
+        } else {
+            let res = 1u32 << d;
+            let mut cells: Vec<(u64, u32)> = points
+                .par_iter()
+                .map(|u| {
+                    let c = cell_of(u, res);
+                    (row_key(c[1], c[2]), c[0])
+                })
+                .collect();
+            cells.par_sort_unstable();
+            cells.dedup();
+            // Cell c has nodes c and c + 1; the band holds band_cells cells on each side plus a
+            // border layer of fixed nodes.
+            let band = options.band_cells;
+            Level::band(d, cells, band + 1, band + 2)
+        }
+    };
+    // Levels up to the kernel level K first: the density there decides how deep the bands can go.
+    let mut kernel_depth = depth.saturating_sub(2).max(base);
+    let mut levels: Vec<Level> = (base..=kernel_depth).map(build_level).collect();
     times.octree_s = start.elapsed().as_secs_f64();
 
-    // Sample density at the kernel level K.
+    // Sample density at the kernel level K: per node and at the samples.
     let t_setup = Instant::now();
-    let kernel_depth = depth.saturating_sub(2).max(base);
-    let kernel_level = level_at(kernel_depth);
-    let (kernel_density_nodes, sample_density) = {
-        let stencil = SampleStencil::new(kernel_level, &points);
-        let node_samples = NodeSamples::new(kernel_level.num_nodes, &stencil);
+    let density_at = |level: &Level| {
+        let stencil = SampleStencil::new(level, &points);
+        let node_samples = NodeSamples::new(level.num_nodes, &stencil);
         let ones = vec![1.0f32; num_samples];
         let nodes = node_samples.gather(&ones, 1);
         let at_samples = stencil.interpolate(&nodes);
-        (nodes, at_samples)
+        // A sample's own share of the density at itself, to measure its neighbours alone.
+        let own: Vec<f32> = stencil
+            .weights
+            .par_iter()
+            .map(|w| w.iter().map(|v| v * v).sum())
+            .collect();
+        (nodes, at_samples, own)
     };
     let log4 = |v: f64| v.max(1e-12).ln() / 4f64.ln();
+    // A band connects neighbouring samples only while they are at most about band_cells + 1 cells
+    // apart; deeper, the surface between them would fall outside every band (holes). At depth d the
+    // spacing is 2^(d − v) cells for a sample of density value v, so the finest level is capped where
+    // the sparsest tenth of the samples are still connected.
+    // The density is measured without each sample's own share: where the kernel is narrower than the
+    // spacing, a sample would otherwise mostly see itself.
+    let depth_cap = |kernel_depth: u32, at_samples: &[f32], own: &[f32]| {
+        let mut values: Vec<f64> = at_samples
+            .iter()
+            .zip(own)
+            .map(|(&c, &o)| kernel_depth as f64 + log4((c - o) as f64))
+            .collect();
+        let tenth = values.len() / 10;
+        let (_, sparse_value, _) = values.select_nth_unstable_by(tenth, f64::total_cmp);
+        let reach = ((options.band_cells + 1) as f64).log2();
+        (*sparse_value + reach).floor().max(base as f64) as u32
+    };
+    let (mut kernel_density_nodes, mut sample_density, mut own) =
+        density_at(&levels[levels.len() - 1]);
+    let mut cap = depth_cap(kernel_depth, &sample_density, &own);
+    if cap < kernel_depth {
+        // Too sparse even for the kernel level: measure the density at the capped level instead.
+        kernel_depth = cap;
+        levels.truncate((cap - base + 1) as usize);
+        (kernel_density_nodes, sample_density, own) = density_at(&levels[levels.len() - 1]);
+        cap = depth_cap(kernel_depth, &sample_density, &own).max(kernel_depth);
+    }
     let kernel_h = 1.0 / (1u64 << kernel_depth) as f64;
     // Per sample: the area it stands for (unit-cube units) and its splat level.
     let area: Vec<f64> = sample_density
@@ -328,7 +417,64 @@ fn reconstruct(
         .collect();
     times.setup_s += t_setup.elapsed().as_secs_f64();
 
+    let depth = depth.min(cap);
+    // The band levels, finest first: around a sample whose neighbours are further apart than the band
+    // reaches, the band widens by that spacing (so the surface between them stays inside), and each
+    // level also holds every node that the next finer level interpolates from.
+    let t_octree = Instant::now();
+    let loo_values: Vec<f64> = sample_density
+        .par_iter()
+        .zip(&own)
+        .map(|(&c, &o)| kernel_depth as f64 + log4((c - o) as f64))
+        .collect();
+    levels.truncate((dense_depth - base + 1) as usize);
+    for d in base + levels.len() as u32..=dense_depth.min(depth) {
+        levels.push(Level::dense(d));
+    }
+    let band = options.band_cells;
+    let mut bands: Vec<Level> = Vec::new();
+    for d in (dense_depth + 1..=depth).rev() {
+        let res = 1u32 << d;
+        let mut seeds: Vec<(u32, u64, u32)> = points
+            .par_iter()
+            .zip(&loo_values)
+            .map(|(u, &v)| {
+                let spacing = (d as f64 - v).exp2();
+                let widen = if spacing <= (band + 1) as f64 {
+                    0
+                } else {
+                    (spacing.ceil() as u32).min(MAX_WIDEN_CELLS)
+                };
+                let c = cell_of(u, res);
+                (widen, row_key(c[1], c[2]), c[0])
+            })
+            .collect();
+        seeds.par_sort_unstable();
+        seeds.dedup();
+        let mut groups: Vec<BandSeeds> = Vec::new();
+        for chunk in seeds.chunk_by(|a, b| a.0 == b.0) {
+            let widen = chunk[0].0;
+            let cells = chunk.iter().map(|&(_, k, x)| (k, x, x + 1)).collect();
+            // Cell c has nodes c and c + 1; the band holds band + widen cells on each side plus a
+            // border layer of fixed nodes.
+            groups.push((cells, band + widen + 1, band + widen + 2));
+        }
+        if let Some(finer) = bands.last() {
+            groups.push((finer.coarse_cover(), 1, 1));
+        }
+        bands.push(Level::band_groups(d, groups));
+    }
+    levels.extend(bands.into_iter().rev());
+    if kernel_depth > dense_depth {
+        // The kernel level was rebuilt: its nodes are numbered anew.
+        (kernel_density_nodes, _, _) = density_at(&levels[(kernel_depth - base) as usize]);
+    }
+    times.octree_s += t_octree.elapsed().as_secs_f64();
+    let level_at = |d: u32| &levels[(d - base) as usize];
+    let splat_depth: Vec<u32> = splat_depth.into_iter().map(|s| s.min(depth)).collect();
+
     let mut report = PoissonReport {
+        depth,
         samples: num_samples,
         octree_nodes: levels.iter().map(|l| l.num_nodes).sum(),
         finest_nodes: level_at(depth).num_nodes,
@@ -368,19 +514,39 @@ fn reconstruct(
                     }
                 }
             });
-        let direct = node_samples.gather(&here_or_finer, 3);
-        let direct_exact = node_samples.gather(&exactly_here, 3);
+        // Gathers that would only add zeros are skipped (at the finest levels most samples splat
+        // coarser), and the finest level needs no field for a finer one.
+        let any_direct = splat_depth.par_iter().any(|&s| s >= d);
+        let any_exact = d < depth && splat_depth.par_iter().any(|&s| s == d);
+        let zeros = || vec![0.0f32; level.num_nodes * 3];
+        let direct = if any_direct {
+            node_samples.gather(&here_or_finer, 3)
+        } else {
+            zeros()
+        };
         let (field, next_frozen) = if d == base {
-            (direct, direct_exact)
+            let exact = if any_exact {
+                node_samples.gather(&exactly_here, 3)
+            } else {
+                zeros()
+            };
+            (direct, exact)
         } else {
             let coarse = level_at(d - 1);
             let frozen = level.prolong_from(coarse, &frozen_field, 3);
-            let field: Vec<f32> = frozen.par_iter().zip(&direct).map(|(a, b)| a + b).collect();
-            let next: Vec<f32> = frozen
-                .par_iter()
-                .zip(&direct_exact)
-                .map(|(a, b)| a + b)
-                .collect();
+            let next: Vec<f32> = if d == depth {
+                Vec::new()
+            } else if any_exact {
+                let exact = node_samples.gather(&exactly_here, 3);
+                frozen.par_iter().zip(&exact).map(|(a, b)| a + b).collect()
+            } else {
+                frozen.clone()
+            };
+            let field: Vec<f32> = if any_direct {
+                frozen.par_iter().zip(&direct).map(|(a, b)| a + b).collect()
+            } else {
+                frozen
+            };
             (field, next)
         };
         frozen_field = next_frozen;
@@ -393,21 +559,37 @@ fn reconstruct(
         } else {
             level.prolong_from(level_at(d - 1), &chi, 1)
         };
+        // Summing per cell pays where cells hold several samples, so not in bands with more nodes than
+        // samples.
+        let cells = if 2 * num_samples > level.num_nodes {
+            CellScreening::new(level.num_nodes, &stencil, &beta)
+        } else {
+            None
+        };
         let system = System {
             level,
             stencil: &stencil,
             node_samples: &node_samples,
             beta: &beta,
+            cells: cells.as_ref(),
         };
         let b = system.rhs(&field);
         times.setup_s += t_level.elapsed().as_secs_f64();
         let t_solve = Instant::now();
-        let iterations = if d == base {
+        let iterations = if d <= dense_depth {
             options.base_iterations
         } else {
             options.cg_iterations
         };
         let result = system.solve(&b, &mut x, iterations, options.tolerance);
+        report.levels.push(LevelReport {
+            depth: d,
+            nodes: level.num_nodes,
+            iterations: result.iterations,
+            residual: result.relative_residual,
+            setup_s: t_solve.duration_since(t_level).as_secs_f64(),
+            solve_s: t_solve.elapsed().as_secs_f64(),
+        });
         report.solve_iterations += result.iterations;
         report.residual = result.relative_residual;
         chi = x;
@@ -476,8 +658,17 @@ fn reconstruct(
     raw.compact();
     report.untrimmed_faces = raw.faces.len();
     report.untrimmed_vertices = raw.positions.len();
+    if !raw.values.is_empty() {
+        let mut v = raw.values.clone();
+        let mid = v.len() / 2;
+        let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+        report.density_median = *m as f64;
+    }
     if options.trim > 0.0 {
         raw.trim(options.trim as f32);
+        if options.trim_island_ratio > 0.0 {
+            raw.remove_small_pieces(options.trim_island_ratio);
+        }
         raw.compact();
     }
     let world: Vec<[f64; 3]> = raw

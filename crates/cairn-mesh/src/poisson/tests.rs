@@ -126,8 +126,9 @@ fn sphere_is_close_closed_and_outward() {
         mesh.num_vertices(),
         mesh.num_faces()
     );
-    assert!(mean < 0.01, "mean distance {mean} radii");
-    assert!(max < 0.03, "max distance {max} radii");
+    // Measured: mean 0.03 %, max 0.2 % of the radius (a depth-7 cell is 1.7 % of it).
+    assert!(mean < 0.002, "mean distance {mean} radii");
+    assert!(max < 0.01, "max distance {max} radii");
     assert_eq!(edge_defects(&mesh.faces), (0, 0), "not closed / oriented");
     assert_eq!(euler_characteristic(&mesh), 2);
     assert_eq!(outward_fraction(&mesh, |m| sub(m, CENTRE)), 1.0);
@@ -174,8 +175,9 @@ fn torus_is_close_and_has_genus_one() {
     let mean = d.iter().sum::<f64>() / d.len() as f64;
     let max = d.iter().cloned().fold(0.0, f64::max);
     eprintln!("torus: mean {mean:.5} max {max:.5}");
-    assert!(mean < 0.01 * small, "mean {mean}");
-    assert!(max < 0.05 * small, "max {max}");
+    // Measured: mean 0.06 %, max 0.5 % of the tube radius.
+    assert!(mean < 0.005 * small, "mean {mean}");
+    assert!(max < 0.02 * small, "max {max}");
     assert_eq!(edge_defects(&mesh.faces), (0, 0));
     assert_eq!(euler_characteristic(&mesh), 0);
     let outward = outward_fraction(&mesh, |m| {
@@ -183,6 +185,39 @@ fn torus_is_close_and_has_genus_one() {
         [m[0] - big * m[0] / ring, m[1] - big * m[1] / ring, m[2]]
     });
     assert_eq!(outward, 1.0);
+}
+
+#[test]
+fn sparse_samples_cap_the_depth_and_keep_the_mesh_closed() {
+    // 3000 samples are about 12 cells apart at depth 9: the bands could not meet there.
+    let (p, n) = sphere_samples(3_000, 0.0, 4);
+    let (mesh, report) = poisson(&p, &n, None, &options(9)).unwrap();
+    eprintln!("sparse: depth used {}", report.depth);
+    assert!(report.depth < 9);
+    assert_eq!(edge_defects(&mesh.faces), (0, 0));
+    assert_eq!(euler_characteristic(&mesh), 2);
+    let (mean, _) = sphere_errors(&mesh);
+    assert!(mean < 0.01, "mean {mean}");
+}
+
+#[test]
+fn uneven_sampling_gives_an_even_surface() {
+    // One hemisphere sampled 8× more densely than the other: the area weights keep the surface round,
+    // and the bands widen around the sparse samples so that the surface between them is kept.
+    let (all, all_n) = sphere_samples(40_000, 0.0, 6);
+    let (p, n): (Vec<_>, Vec<_>) = all
+        .into_iter()
+        .zip(all_n)
+        .enumerate()
+        .filter(|(i, (q, _))| q[0] > CENTRE[0] || i % 8 == 0)
+        .map(|(_, v)| v)
+        .unzip();
+    let (mesh, _) = poisson(&p, &n, None, &options(7)).unwrap();
+    let (mean, max) = sphere_errors(&mesh);
+    eprintln!("uneven: mean {mean:.5} max {max:.5}");
+    assert!(mean < 0.002, "mean {mean}");
+    assert!(max < 0.01, "max {max}");
+    assert_eq!(edge_defects(&mesh.faces), (0, 0));
 }
 
 #[test]
@@ -196,8 +231,9 @@ fn noisy_sphere_still_gives_a_good_surface() {
     let (mesh, _) = poisson(&p, &n, None, &opts).unwrap();
     let (mean, max) = sphere_errors(&mesh);
     eprintln!("noisy sphere: mean {mean:.5} max {max:.5}");
-    assert!(mean < 0.01, "mean {mean}");
-    assert!(max < 0.04, "max {max}");
+    // Measured: mean 0.16 %, max 1 % of the radius.
+    assert!(mean < 0.005, "mean {mean}");
+    assert!(max < 0.03, "max {max}");
     assert_eq!(edge_defects(&mesh.faces), (0, 0));
     assert_eq!(euler_characteristic(&mesh), 2);
 }
@@ -218,9 +254,10 @@ fn open_hemisphere_is_trimmed_to_its_extent() {
             .map(|q| q[2] - CENTRE[2])
             .fold(f64::INFINITY, f64::min)
     };
-    // The typical density value on the samples' surface, then trim at a quarter of that density.
+    // Trim at half the typical density.
+    let typical = values.density_median;
     let opts = PoissonOptions {
-        trim: 6.0,
+        trim: typical - 0.5,
         ..options(7)
     };
     let (trimmed, _) = poisson(&p, &n, None, &opts).unwrap();
@@ -233,6 +270,9 @@ fn open_hemisphere_is_trimmed_to_its_extent() {
     );
     let (mean, _) = sphere_errors(&trimmed);
     assert!(mean < 0.01, "mean {mean}");
+    // Untrimmed, the surface closing the hemisphere starts below the rim; trimmed, it stays within
+    // about half a density-kernel cell (2.2 / 32 units at depth 7) of it.
+    assert!(min_z(&untrimmed.0) < -0.06);
     assert!(min_z(&trimmed) > -0.03, "the rim was not trimmed");
     // About the hemisphere's area (2π r²) remains.
     let area: f64 = trimmed
@@ -323,6 +363,20 @@ fn options_are_validated() {
     assert_eq!(field(PoissonOptions { scale: 0.9, ..d() }), "scale");
     assert_eq!(
         field(PoissonOptions {
+            trim_island_ratio: 2.0,
+            ..d()
+        }),
+        "trim_island_ratio"
+    );
+    assert_eq!(
+        field(PoissonOptions {
+            band_cells: 0,
+            ..d()
+        }),
+        "band_cells"
+    );
+    assert_eq!(
+        field(PoissonOptions {
             cg_iterations: 0,
             ..d()
         }),
@@ -367,4 +421,129 @@ fn bad_input_is_an_error_not_a_panic() {
         .collect();
     let flat_n = vec![[0.0f32, 0.0, 1.0]; 400];
     assert!(poisson(&flat, &flat_n, None, &options(4)).is_ok());
+    // Tiny and degenerate clouds at the default depth run (the depth is capped) without panicking.
+    let four = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let four_n = [
+        [-1.0f32, -1.0, -1.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let defaults = PoissonOptions {
+        threads: 1,
+        ..PoissonOptions::default()
+    };
+    let (_, report) = poisson(&four, &four_n, None, &defaults).unwrap();
+    assert!(report.depth < 10);
+    let line: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
+    let line_n = vec![[0.0f32, 1.0, 0.0]; 100];
+    assert!(poisson(&line, &line_n, None, &defaults).is_ok());
+    let far: Vec<[f64; 3]> = flat
+        .iter()
+        .map(|q| [q[0] + 1e7, q[1] - 1e7, q[2]])
+        .collect();
+    assert!(poisson(&far, &flat_n, None, &defaults).is_ok());
+}
+
+/// A sphere (radius 1 at the origin) and a box beside it, sampled uniformly by area.
+fn sphere_box_scene(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<[f32; 3]>) {
+    let mut rng = Rng(seed);
+    let (box_c, box_h) = ([2.25, 0.0, 0.0], [0.75, 0.75, 0.75]);
+    let mut p = Vec::with_capacity(n);
+    let mut nrm = Vec::with_capacity(n);
+    for i in 0..n {
+        if i % 2 == 0 {
+            let d = rng.unit_vector();
+            p.push(d);
+            nrm.push(d.map(|v| v as f32));
+        } else {
+            // All faces have the same area, so a face is picked uniformly.
+            let face = (rng.uniform() * 6.0) as usize % 6;
+            let axis = face / 2;
+            let sign = if face.is_multiple_of(2) { -1.0 } else { 1.0 };
+            let mut q = [0.0; 3];
+            let mut n3 = [0.0f32; 3];
+            for a in 0..3 {
+                q[a] = box_c[a]
+                    + if a == axis {
+                        sign * box_h[a]
+                    } else {
+                        (2.0 * rng.uniform() - 1.0) * box_h[a]
+                    };
+            }
+            n3[axis] = sign as f32;
+            p.push(q);
+            nrm.push(n3);
+        }
+    }
+    (p, nrm)
+}
+
+fn sphere_box_distance(q: &[f64; 3]) -> f64 {
+    let (box_c, box_h) = ([2.25, 0.0, 0.0], [0.75, 0.75, 0.75]);
+    let sphere = (norm(*q) - 1.0).abs();
+    let d: [f64; 3] = [0, 1, 2].map(|a| (q[a] - box_c[a]).abs() - box_h[a]);
+    let outside = norm(d.map(|v| v.max(0.0)));
+    let inside = d[0].max(d[1]).max(d[2]).min(0.0);
+    sphere.min((outside + inside).abs())
+}
+
+/// Timing and accuracy on 500 k points (run with `--ignored`; `POISSON_BENCH_DEPTH`, default 9;
+/// `POISSON_BENCH_DUMP=path` writes the points as x y z nx ny nz lines for other tools).
+#[test]
+#[ignore]
+fn bench_sphere_box() {
+    let depth: u32 = std::env::var("POISSON_BENCH_DEPTH")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(9);
+    let threads: usize = std::env::var("POISSON_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let (p, n) = sphere_box_scene(500_000, 11);
+    if let Ok(path) = std::env::var("POISSON_BENCH_DUMP") {
+        use std::io::Write;
+        let mut out = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+        for (q, m) in p.iter().zip(&n) {
+            writeln!(out, "{} {} {} {} {} {}", q[0], q[1], q[2], m[0], m[1], m[2]).unwrap();
+        }
+    }
+    let cg_iterations: usize = std::env::var("POISSON_BENCH_CG")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(PoissonOptions::default().cg_iterations);
+    let opts = PoissonOptions {
+        depth,
+        trim: 0.0,
+        threads,
+        cg_iterations,
+        band_cells: std::env::var("POISSON_BENCH_BAND")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(2),
+        tolerance: std::env::var("POISSON_BENCH_TOL")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(PoissonOptions::default().tolerance),
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let (mesh, report) = poisson(&p, &n, None, &opts).unwrap();
+    let wall = t.elapsed().as_secs_f64();
+    let d: Vec<f64> = mesh.positions.iter().map(sphere_box_distance).collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let max = d.iter().cloned().fold(0.0, f64::max);
+    let (not_two, misoriented) = edge_defects(&mesh.faces);
+    eprintln!(
+        "depth {depth}: {wall:.3} s, {} vertices, {} faces, mean {mean:.6} max {max:.6}, \
+         edges not in 2 faces {not_two}, misoriented {misoriented}\n{report:#?}",
+        mesh.num_vertices(),
+        mesh.num_faces()
+    );
 }
