@@ -340,13 +340,17 @@ impl Default for TextureStageOptions {
 }
 
 /// The textured mesh rendered into photos that texturing did not use, against those photos, over the
-/// pixels the mesh covers; and the same mesh with its vertex colours rendered the same way (when it has
-/// colours): how much the texture adds.
+/// pixels the mesh covers; and the same mesh, and the Poisson mesh, with their vertex colours rendered
+/// the same way (when they have colours): how much the texture adds.
 #[derive(Clone, Debug, Serialize)]
 pub struct HeldOutScore {
     pub names: Vec<String>,
     pub psnr_textured_db: f64,
+    /// The textured mesh with vertex colours from the same photos (the mean of those that see a vertex).
     pub psnr_vertex_colors_db: Option<f64>,
+    /// The workspace's Poisson mesh with vertex colours from the same photos (when there is one): the
+    /// usual untextured result, over the pixels both meshes cover.
+    pub psnr_poisson_vertex_colors_db: Option<f64>,
     pub pixels: usize,
 }
 
@@ -379,7 +383,10 @@ impl std::fmt::Display for TextureStageReport {
                 h.psnr_textured_db
             )?;
             if let Some(v) = h.psnr_vertex_colors_db {
-                write!(f, ", vertex colours {v:.2} dB")?;
+                write!(f, ", its vertex colours {v:.2} dB")?;
+            }
+            if let Some(v) = h.psnr_poisson_vertex_colors_db {
+                write!(f, ", the Poisson mesh's vertex colours {v:.2} dB")?;
             }
             writeln!(f)?;
         }
@@ -525,9 +532,14 @@ fn texture_in_pool(
         let figures = options
             .figures
             .then(|| workspace.report().join("texture-held-out"));
+        let poisson_path = dense.mesh(MeshMethod::Poisson);
+        let poisson = (mesh_path != poisson_path && poisson_path.is_file())
+            .then(|| read_mesh_ply(&poisson_path))
+            .transpose()?;
         score_held_out(
             &mesh,
             &textured,
+            poisson.as_ref().or(Some(&mesh)),
             &all,
             &indices,
             &views.names,
@@ -563,16 +575,86 @@ fn texture_in_pool(
     })
 }
 
-/// See [`HeldOutScore`].
+/// `mesh` with each vertex coloured by the mean of the photos in `views` that see it (its projection's
+/// depth within 1 % of the mesh's depth there): the vertex-coloured baseline from the same photos the
+/// texture had (the fused cloud's colours also average the held-out photos, which would favour them).
+fn recolored(
+    mesh: &TriangleMesh,
+    views: &[TextureView],
+) -> Result<TriangleMesh, cairn_mesh::MeshError> {
+    let mut sum = vec![[0.0f64; 4]; mesh.positions.len()];
+    for view in views {
+        let (w, h) = (view.camera.width as u32, view.camera.height as u32);
+        let pose = &view.cam_from_world;
+        let buffer = rasterize(&mesh.positions, &mesh.faces, view.camera, pose, w, h)?;
+        for (v, acc) in mesh.positions.iter().zip(sum.iter_mut()) {
+            let cam = pose.apply(&Vector3::from(*v));
+            if cam.z <= 0.0 {
+                continue;
+            }
+            let Some(px) = view.camera.img_from_cam(&cam) else {
+                continue;
+            };
+            let (x, y) = (px.x.floor(), px.y.floor());
+            if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+                continue;
+            }
+            let k = y as usize * w as usize + x as usize;
+            if (buffer.depth[k] as f64 - cam.z).abs() > 0.01 * cam.z {
+                continue;
+            }
+            for (a, &c) in acc.iter_mut().zip(&view.rgb[3 * k..3 * k + 3]) {
+                *a += c as f64;
+            }
+            acc[3] += 1.0;
+        }
+    }
+    let old = mesh.colors.as_deref();
+    let colors = sum
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            if s[3] > 0.0 {
+                [0, 1, 2].map(|c| (s[c] / s[3]).round() as u8)
+            } else {
+                old.map_or([128; 3], |o| o[i])
+            }
+        })
+        .collect();
+    Ok(TriangleMesh {
+        colors: Some(colors),
+        ..mesh.clone()
+    })
+}
+
+/// See [`HeldOutScore`]. `poisson`: the workspace's Poisson mesh, whose vertex colours are scored too,
+/// over the pixels both meshes cover. Vertex colours are taken anew from the photos texturing used.
 fn score_held_out(
     mesh: &TriangleMesh,
     textured: &TexturedMesh,
+    poisson: Option<&TriangleMesh>,
     views: &[TextureView],
     indices: &[usize],
     names: &[String],
     figures: Option<&Path>,
 ) -> Result<HeldOutScore, PipelineError> {
-    let (mut se_textured, mut se_vertex, mut pixels) = (0.0f64, 0.0f64, 0usize);
+    let used: Vec<TextureView> = (0..views.len())
+        .filter(|i| !indices.contains(i))
+        .map(|i| views[i])
+        .collect();
+    let recolor_err = |source| PipelineError::Mesh {
+        path: PathBuf::from("held-out scoring"),
+        source,
+    };
+    let mesh = &recolored(mesh, &used).map_err(recolor_err)?;
+    let poisson = poisson
+        .map(|p| recolored(p, &used))
+        .transpose()
+        .map_err(recolor_err)?;
+    let poisson = poisson.as_ref();
+    // Squared errors of: the texture, the mesh's vertex colours, the Poisson mesh's vertex colours.
+    let mut se = [0.0f64; 3];
+    let mut pixels = 0usize;
     for &i in indices {
         let view = &views[i];
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
@@ -581,28 +663,50 @@ fn score_held_out(
             path: PathBuf::from(&names[i]),
             source,
         };
-        let coverage = rasterize(
-            &mesh.positions,
-            &mesh.faces,
-            view.camera,
-            &view.cam_from_world,
-            wu,
-            hu,
-        )
-        .map_err(mesh_err)?;
-        let a = render_textured(textured, view.camera, &view.cam_from_world, wu, hu, [0; 3])
-            .map_err(mesh_err)?;
-        let b = match mesh.colors {
-            Some(_) => Some(
-                render_vertex_colors(mesh, view.camera, &view.cam_from_world, wu, hu, [0; 3])
-                    .map_err(mesh_err)?,
-            ),
-            None => None,
+        let pose = &view.cam_from_world;
+        let covered = |m: &TriangleMesh| {
+            rasterize(&m.positions, &m.faces, view.camera, pose, wu, hu)
+                .map(|b| b.face.iter().map(|&f| f != NO_FACE).collect::<Vec<bool>>())
+                .map_err(mesh_err)
         };
+        let vertex_colors = |m: &TriangleMesh| {
+            m.colors
+                .is_some()
+                .then(|| render_vertex_colors(m, view.camera, pose, wu, hu, [0; 3]))
+                .transpose()
+                .map_err(mesh_err)
+        };
+        let mut coverage = covered(mesh)?;
+        if let Some(p) = poisson {
+            for (c, q) in coverage.iter_mut().zip(covered(p)?) {
+                *c &= q;
+            }
+        }
+        let renders = [
+            Some(render_textured(textured, view.camera, pose, wu, hu, [0; 3]).map_err(mesh_err)?),
+            vertex_colors(mesh)?,
+            match poisson {
+                Some(p) => vertex_colors(p)?,
+                None => None,
+            },
+        ];
+        for (k, &c) in coverage.iter().enumerate() {
+            if !c {
+                continue;
+            }
+            pixels += 1;
+            for (s, render) in se.iter_mut().zip(&renders) {
+                if let Some(r) = render {
+                    for ch in 0..3 {
+                        *s += (r[3 * k + ch] as f64 - view.rgb[3 * k + ch] as f64).powi(2);
+                    }
+                }
+            }
+        }
         if let Some(dir) = figures {
             // The photo, the textured mesh and the vertex colours side by side.
             let mut img = image::RgbImage::new(3 * wu, hu);
-            for (k, rgb) in [Some(view.rgb), Some(&a[..]), b.as_deref()]
+            for (k, rgb) in [Some(view.rgb), renders[0].as_deref(), renders[1].as_deref()]
                 .iter()
                 .enumerate()
             {
@@ -627,22 +731,6 @@ fn score_held_out(
             })?;
             cairn_plot::save_png(&img, &dir.join(format!("{stem}.png")))?;
         }
-        for y in 0..h {
-            for x in 0..w {
-                if coverage.face[y * w + x] == NO_FACE {
-                    continue;
-                }
-                pixels += 1;
-                let k = 3 * (y * w + x);
-                for c in 0..3 {
-                    let photo = view.rgb[k + c] as f64;
-                    se_textured += (a[k + c] as f64 - photo).powi(2);
-                    if let Some(b) = &b {
-                        se_vertex += (b[k + c] as f64 - photo).powi(2);
-                    }
-                }
-            }
-        }
     }
     let psnr = |se: f64| {
         let mse = se / (3 * pixels.max(1)) as f64;
@@ -650,8 +738,9 @@ fn score_held_out(
     };
     Ok(HeldOutScore {
         names: indices.iter().map(|&i| names[i].clone()).collect(),
-        psnr_textured_db: psnr(se_textured),
-        psnr_vertex_colors_db: mesh.colors.is_some().then(|| psnr(se_vertex)),
+        psnr_textured_db: psnr(se[0]),
+        psnr_vertex_colors_db: Some(psnr(se[1])),
+        psnr_poisson_vertex_colors_db: poisson.map(|_| psnr(se[2])),
         pixels,
     })
 }

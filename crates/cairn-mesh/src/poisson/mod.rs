@@ -173,7 +173,7 @@ pub struct PoissonTimes {
 }
 
 /// One level of the solve.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct LevelReport {
     pub depth: u32,
     pub nodes: usize,
