@@ -375,6 +375,12 @@ impl std::fmt::Display for TextureStageReport {
             "texture: {} faces textured, {} without a view, {} charts on {} pages in {:.1} s",
             t.faces_textured, t.faces_without_view, t.charts, t.pages, self.seconds
         )?;
+        let s = &t.times_s;
+        writeln!(
+            f,
+            "  visibility {:.1} s, labelling {:.1} s, patches {:.1} s, levelling {:.1} s, atlas {:.1} s",
+            s.visibility_s, s.labeling_s, s.patches_s, s.leveling_s, s.atlas_s
+        )?;
         if let Some(h) = &self.held_out {
             write!(
                 f,
