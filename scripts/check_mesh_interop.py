@@ -51,7 +51,7 @@ def main():
         dense = out / "dense/0"
         texture = json.loads((out / "report/texture.json").read_text())
         meshes = {m: json.loads((out / f"report/mesh-{m}.json").read_text()) for m in ["poisson", "delaunay"]}
-        textured_faces = meshes["poisson"]["faces"]
+        textured_faces = meshes["delaunay"]["faces"]  # `cairn texture` picks the Delaunay mesh when there is one
 
         obj = trimesh.load(dense / "textured.obj", force="mesh", process=False)
         check(len(obj.faces) == textured_faces, f"trimesh reads textured.obj: {len(obj.faces)} faces (Cairn: {textured_faces})")

@@ -21,37 +21,9 @@ impl TriangleMesh {
         self.faces.len()
     }
 
-    /// Area-weighted vertex normals from the faces (unit length; zero for a vertex in no face).
+    /// Area-weighted vertex normals from the faces ([`vertex_normals`]).
     pub fn vertex_normals(&self) -> Vec<[f32; 3]> {
-        let mut sum = vec![[0.0f64; 3]; self.positions.len()];
-        for f in &self.faces {
-            let [a, b, c] = f.map(|v| self.positions[v as usize]);
-            let (u, w) = (
-                [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
-                [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-            );
-            // The cross product's length is twice the area: summing it weights by area.
-            let n = [
-                u[1] * w[2] - u[2] * w[1],
-                u[2] * w[0] - u[0] * w[2],
-                u[0] * w[1] - u[1] * w[0],
-            ];
-            for &v in f {
-                for k in 0..3 {
-                    sum[v as usize][k] += n[k];
-                }
-            }
-        }
-        sum.iter()
-            .map(|n| {
-                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-                if len > 0.0 {
-                    n.map(|v| (v / len) as f32)
-                } else {
-                    [0.0; 3]
-                }
-            })
-            .collect()
+        vertex_normals(&self.positions, &self.faces)
     }
 
     /// Why the mesh is not consistent (attribute lengths, face indices, finite positions), if it is not.
@@ -138,6 +110,40 @@ impl TexturedMesh {
         }
         Ok(())
     }
+}
+
+/// Area-weighted unit vertex normals of `faces` (counter-clockwise seen from the normal's side; zero for a
+/// vertex in no face).
+pub fn vertex_normals(positions: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
+    let mut sum = vec![[0.0f64; 3]; positions.len()];
+    for f in faces {
+        let [a, b, c] = f.map(|v| positions[v as usize]);
+        let (u, w) = (
+            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+        );
+        // The cross product's length is twice the area: summing it weights by area.
+        let n = [
+            u[1] * w[2] - u[2] * w[1],
+            u[2] * w[0] - u[0] * w[2],
+            u[0] * w[1] - u[1] * w[0],
+        ];
+        for &v in f {
+            for k in 0..3 {
+                sum[v as usize][k] += n[k];
+            }
+        }
+    }
+    sum.iter()
+        .map(|n| {
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            if len > 0.0 {
+                n.map(|v| (v / len) as f32)
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect()
 }
 
 fn check_faces(faces: &[[u32; 3]], n: usize, what: &str) -> Result<(), String> {

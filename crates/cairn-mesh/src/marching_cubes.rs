@@ -13,6 +13,7 @@
 //!   vertex), so a closed iso-surface gives a mesh in which every edge is in exactly two triangles.
 
 use crate::TriangleMesh;
+use cairn_io::mesh::vertex_normals;
 use std::sync::OnceLock;
 
 /// Cube corners are numbered by their bits: x = bit 0, y = bit 1, z = bit 2.
@@ -308,40 +309,6 @@ pub(crate) fn crossing(v0: f32, v1: f32, iso: f32) -> f64 {
         return 0.5;
     }
     ((iso as f64 - v0 as f64) / d).clamp(0.0, 1.0)
-}
-
-/// Area-weighted face normals summed at the vertices, normalised (zero where a vertex has no area).
-pub(crate) fn vertex_normals(positions: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
-    let mut sum = vec![[0.0f64; 3]; positions.len()];
-    for f in faces {
-        let [a, b, c] = f.map(|v| positions[v as usize]);
-        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [
-            u[1] * w[2] - u[2] * w[1],
-            u[2] * w[0] - u[0] * w[2],
-            u[0] * w[1] - u[1] * w[0],
-        ];
-        for &v in f {
-            for k in 0..3 {
-                sum[v as usize][k] += n[k];
-            }
-        }
-    }
-    sum.iter()
-        .map(|n| {
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if len > 0.0 {
-                [
-                    (n[0] / len) as f32,
-                    (n[1] / len) as f32,
-                    (n[2] / len) as f32,
-                ]
-            } else {
-                [0.0; 3]
-            }
-        })
-        .collect()
 }
 
 /// Test helpers shared with the Poisson tests.

@@ -131,7 +131,7 @@ pub struct DemoMeshScore {
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoSurfacesReport {
     pub meshes: Vec<DemoMeshScore>,
-    /// The Poisson mesh textured from three photos in four, scored in the fourth.
+    /// The Delaunay mesh textured from three photos in four, scored in the fourth.
     pub texture: TextureStageReport,
     /// `truth_from_estimate` as a row-major 4 × 4 matrix (`s·R | t`): how `bench/mesh` maps meshes of the
     /// workspace onto `truth/surface.ply` (the true surface's samples in the scored region).
@@ -376,7 +376,8 @@ fn score_dense(
 }
 
 /// Meshes the demo's dense cloud both ways and scores the meshes against the true surface; textures the
-/// Poisson mesh from three photos in four and scores it in the fourth; writes `truth/surface.ply`.
+/// Delaunay mesh from three photos in four and scores it in the fourth against the vertex-coloured
+/// Poisson mesh; writes `truth/surface.ply`.
 fn score_surfaces(
     workspace: &Workspace,
     dense_options: &DenseOptions,
@@ -429,12 +430,13 @@ fn score_surfaces(
         });
     }
 
-    // Held-out texture quality, on the Poisson mesh (the same geometry for both renders).
+    // Held-out texture quality: the Delaunay mesh (what `cairn texture` picks) against the vertex-coloured
+    // Poisson mesh.
     let textured = texture(
         workspace,
         &TextureStageOptions {
             model: dense_options.model,
-            mesh: Some(MeshMethod::Poisson),
+            mesh: Some(MeshMethod::Delaunay),
             hold_out_every: Some(4),
             threads: dense_options.threads,
             ..TextureStageOptions::default()

@@ -114,10 +114,12 @@ fn dense_cloud_of_rendered_photos_matches_the_surface_and_resumes() {
     };
     let poisson = cairn_io::ply::read_mesh_ply(&dense_dir.mesh(MeshMethod::Poisson)).unwrap();
     assert_eq!(poisson.faces.len(), s.meshes[0].faces);
+    let delaunay = cairn_io::ply::read_mesh_ply(&dense_dir.mesh(MeshMethod::Delaunay)).unwrap();
+    assert_eq!(delaunay.faces.len(), s.meshes[1].faces);
     let obj = cairn_io::obj::read_obj(&dense_dir.textured_obj()).unwrap();
     let glb = cairn_io::glb::read_glb(&dense_dir.textured_glb()).unwrap();
-    assert_eq!(obj.faces.len(), poisson.faces.len());
-    assert_eq!(glb.faces.len(), poisson.faces.len());
+    assert_eq!(obj.faces.len(), delaunay.faces.len());
+    assert_eq!(glb.faces.len(), delaunay.faces.len());
     assert_eq!(obj.pages, glb.pages);
     for side in ["front", "back"] {
         for name in ["mesh-poisson", "mesh-delaunay", "mesh-textured"] {

@@ -73,10 +73,10 @@ pub struct TextureArgs {
     /// Side of a texture page, in pixels.
     #[arg(long, default_value_t = TextureStageOptions::default().texture.page_size_px)]
     pub page_size: u32,
-    /// Drop, per face, the photos whose colour disagrees with the others (people, cars and trees in front
-    /// of the surface), as Waechter et al.'s photo-consistency check.
+    /// Keep, per face, the photos whose colour disagrees with the others (the default drops them, as
+    /// Waechter et al.'s photo-consistency check: people, cars and trees in front of the surface).
     #[arg(long)]
-    pub photo_consistency: bool,
+    pub no_photo_consistency: bool,
     /// Hold every N-th photo out of texturing and report the PSNR of the textured mesh rendered into
     /// them (and of the mesh's vertex colours), in `report/texture.json`.
     #[arg(long)]
@@ -100,7 +100,7 @@ impl TextureArgs {
             ..TextureStageOptions::default()
         };
         options.texture.page_size_px = self.page_size;
-        options.texture.photo_consistency = self.photo_consistency;
+        options.texture.photo_consistency = !self.no_photo_consistency;
         options
     }
 }

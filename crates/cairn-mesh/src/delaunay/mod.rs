@@ -23,6 +23,7 @@ use std::collections::HashMap;
 use std::time::Instant;
 
 use crate::{MeshError, TriangleMesh};
+use cairn_io::mesh::vertex_normals;
 use labatut::GraphWeights;
 use tetrahedralize::Tetrahedralization;
 
@@ -437,43 +438,6 @@ fn run(
         },
         report,
     ))
-}
-
-/// Area-weighted unit vertex normals of counter-clockwise faces (zero for an isolated vertex).
-fn vertex_normals(positions: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
-    let mut sums = vec![[0.0f64; 3]; positions.len()];
-    for f in faces {
-        let [a, b, c] = f.map(|i| positions[i as usize]);
-        let (u, v) = (
-            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
-            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-        );
-        // The cross product's length is twice the area: the sum is area-weighted.
-        let n = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
-        for &i in f {
-            for k in 0..3 {
-                sums[i as usize][k] += n[k];
-            }
-        }
-    }
-    sums.iter()
-        .map(|s| {
-            let length = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
-            if length > 0.0 {
-                [
-                    (s[0] / length) as f32,
-                    (s[1] / length) as f32,
-                    (s[2] / length) as f32,
-                ]
-            } else {
-                [0.0; 3]
-            }
-        })
-        .collect()
 }
 
 /// The `fraction` quantile of the lengths of the Delaunay edges between input points (each edge is

@@ -43,8 +43,8 @@ mod extract;
 mod grid;
 mod solve;
 
-use crate::marching_cubes::vertex_normals;
 use crate::{MeshError, TriangleMesh};
+use cairn_io::mesh::vertex_normals;
 use grid::{BandSeeds, Level, row_key};
 use rayon::prelude::*;
 use solve::{CellScreening, NodeSamples, SampleStencil, System};

@@ -87,10 +87,11 @@ pub struct TextureOptions {
     pub threads: usize,
     /// The data term (default [`DataTerm::GradientMagnitude`]).
     pub data_term: DataTerm,
-    /// Photo-consistency check (default false): for faces seen by three views or more, drop the views whose mean
+    /// Photo-consistency check (default true): for faces seen by three views or more, drop the views whose mean
     /// colour of the face is far (> 50 grey levels, RGB distance) from the dominant colour found by
-    /// mean-shift, so that occluders seen by a minority of views (pedestrians) are not painted on the
-    /// surface. Off by default, as in mvs-texturing: it also drops good views under strong exposure changes.
+    /// mean-shift, so that occluders seen by a minority of views (pedestrians, trees before a facade) are
+    /// not painted on the surface. On by default (mvs-texturing leaves it off): it raised the held-out PSNR
+    /// on every scene of BENCHMARKS.md (demo +0.8 dB, Herz-Jesu +0.1 dB, Sceaux castle +3.4 dB).
     pub photo_consistency: bool,
     /// Belief propagation sweeps (sequential, alternating forward and backward over the faces); default 6.
     pub labeling_iterations: usize,
@@ -112,7 +113,7 @@ impl Default for TextureOptions {
             padding_px: 2,
             threads: 0,
             data_term: DataTerm::GradientMagnitude,
-            photo_consistency: false,
+            photo_consistency: true,
             labeling_iterations: 6,
             leveling_max_iterations: 400,
             none_color: [128, 128, 128],

@@ -416,7 +416,11 @@ fn photo_consistency_keeps_a_passer_by_off_the_texture() {
             .sum()
     };
     let v = views(&s);
-    let (plain, _) = texture_mesh(&s.mesh, &v, &options()).unwrap();
+    let unchecked = TextureOptions {
+        photo_consistency: false,
+        ..options()
+    };
+    let (plain, _) = texture_mesh(&s.mesh, &v, &unchecked).unwrap();
     let checked = TextureOptions {
         photo_consistency: true,
         ..options()
