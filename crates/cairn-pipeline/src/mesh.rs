@@ -86,9 +86,7 @@ pub struct MeshOptions {
     pub model: usize,
     /// Default [`MeshMethod::Poisson`].
     pub method: MeshMethod,
-    #[serde(skip)]
     pub poisson: PoissonOptions,
-    #[serde(skip)]
     pub delaunay: DelaunayOptions,
     /// Render the mesh from two sides into `report/`. Default true.
     pub figures: bool,
@@ -316,7 +314,6 @@ pub struct TextureStageOptions {
     /// Which mesh to texture; `None`: the Delaunay mesh when there is one (it follows the photos'
     /// surface where Poisson smooths), else the Poisson mesh.
     pub mesh: Option<MeshMethod>,
-    #[serde(skip)]
     pub texture: TextureOptions,
     /// Hold every N-th photo (the 2nd, the (N+1)-th, ...) out of texturing and score the textured mesh
     /// rendered into them against the photos ([`HeldOutScore`]). `None` (the default) uses every photo.

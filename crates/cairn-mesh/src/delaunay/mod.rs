@@ -28,7 +28,7 @@ use labatut::GraphWeights;
 use tetrahedralize::Tetrahedralization;
 
 /// Options of [`delaunay_mesh`]. Defaults follow COLMAP's `DelaunayMeshing` options where they exist.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct DelaunayOptions {
     /// Points closer than this (world units) to an already kept point are not inserted in the
     /// tetrahedralisation (their rays are still cast, to their own position). The cloud is visited in

@@ -60,7 +60,7 @@ const MAX_WIDEN_CELLS: u32 = 16;
 const DENSE_DEPTH: u32 = 6;
 
 /// Options of [`poisson`].
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct PoissonOptions {
     /// Octree depth: the finest grid has `2^depth` cells per axis over the bounding cube. Default 10,
     /// in `1..=13` (each extra level multiplies time and memory by about 4).

@@ -55,7 +55,7 @@ pub struct TextureView<'a> {
 }
 
 /// How a face's quality in a view is measured.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub enum DataTerm {
     /// Waechter's gradient magnitude integral: projected area × mean Sobel gradient magnitude (plus one grey
     /// level, so that flat regions still prefer the closer, more frontal view). Prefers sharp, close views.
@@ -65,7 +65,7 @@ pub enum DataTerm {
 }
 
 /// Texturing options.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct TextureOptions {
     /// Width and height of an atlas page in pixels (default 4096); each page is trimmed to what it holds.
     pub page_size_px: u32,
