@@ -46,7 +46,7 @@ def main():
             out = pathlib.Path(sys.argv[1])
         else:
             out = pathlib.Path(tmp) / "demo"
-            cairn("demo", "--out", out, "--images", 8, "--width", 640, "--height", 480, "--dense-max-image-size", 400,
+            cairn("demo", "--out", out, "--images", 12, "--width", 640, "--height", 480, "--dense-max-image-size", 400,
                   "-q")
         dense = out / "dense/0"
         texture = json.loads((out / "report/texture.json").read_text())

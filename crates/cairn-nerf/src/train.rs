@@ -5,7 +5,8 @@
 //! `OUT/checkpoint.bin`, whose stored settings then win so that the run continues as it started) and
 //! writes `OUT/config.json`. [`Trainer::run`] trains and writes into `OUT`:
 //! - `checkpoint.bin` every [`TrainOptions::ckpt_every`] steps and at the end;
-//! - `val/step_N.png`, the held-out view, every [`TrainOptions::val_every`] steps;
+//! - `val/step_N.png`, the held-out view, every [`TrainOptions::val_every`] steps, beside
+//!   `val/held_out.png`, its photo;
 //! - `progress.csv`: step, seconds, loss, batch PSNR, validation PSNR, every 50 steps and at validations;
 //! - `snapshots/step_N_Ss.bin`, a copy of the checkpoint every [`TrainOptions::snapshot_every_min`]
 //!   minutes, for PSNR-against-time curves.
@@ -313,6 +314,18 @@ impl Trainer {
         } else {
             f64::INFINITY
         };
+        // The held-out photo beside its renders, so that a report can set them side by side.
+        if o.val_every > 0
+            && let Some(v) = &self.held_out
+            && let Some(truth) = &v.rgb
+        {
+            write_image(
+                images,
+                &out.join("val").join("held_out.png"),
+                truth,
+                &v.camera,
+            )?;
+        }
         let start = Instant::now();
         let elapsed = || elapsed0 + start.elapsed().as_secs_f64();
         let mut status = Status::default();

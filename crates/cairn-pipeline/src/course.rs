@@ -138,6 +138,9 @@ pub fn run_course(
     if options.figures {
         figures(&out, &input.photos, &workspace.report())?;
     }
+    // The report's camera panel shows the photos from `images/`.
+    workspace.link_images(options.images_dir.as_deref().unwrap_or(matches_dir));
+    crate::refresh_report(workspace.root());
     Ok(out)
 }
 

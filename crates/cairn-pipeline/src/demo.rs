@@ -250,6 +250,7 @@ pub fn photo_demo(
         seconds: start.elapsed().as_secs_f64(),
     };
     write_json(&workspace.report().join("demo.json"), &report)?;
+    crate::refresh_report(workspace.root());
     Ok(report)
 }
 
@@ -509,6 +510,7 @@ pub fn keypoint_demo(
         reconstruction_seconds,
     };
     write_json(&workspace.report().join("summary.json"), &report)?;
+    crate::refresh_report(workspace.root());
     Ok(report)
 }
 

@@ -523,6 +523,7 @@ fn dense_in_pool(
         options: options.clone(),
     };
     write_json(&workspace.report().join("dense.json"), &report)?;
+    crate::refresh_report(workspace.root());
     Ok(DenseOutput {
         cloud,
         model: dense_model,

@@ -20,6 +20,7 @@
 //!   [`nerf_mesh`]: a coloured mesh from a radiance field's density.
 //! - `demo` (feature `demo`): the pipeline on rendered photos with known cameras, and the keypoint-level demo.
 //! - [`figures`]: keypoints and verified matches drawn for looking at the database stages.
+//! - [`report`]: `report/index.html`, the page with the 3-D viewer, written from any folder Cairn writes.
 
 //!
 //! Every stage takes an options struct with documented defaults, returns a typed report, reports
@@ -53,6 +54,7 @@ pub mod mesh;
 pub mod nerf;
 pub mod nerf_mesh;
 pub mod reconstruct;
+pub mod report;
 mod verify;
 mod workspace;
 
@@ -68,6 +70,7 @@ pub use matching::{MatchReport, match_database};
 pub use reconstruct::{
     ReconstructOptions, ReconstructOutput, ReconstructReport, reconstruct, write_sparse_model,
 };
+pub use report::{ReportOptions, ReportSummary, refresh_report, write_report};
 pub use verify::{VerifyReport, verify_database};
 pub use workspace::Workspace;
 

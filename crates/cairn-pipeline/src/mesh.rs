@@ -165,6 +165,15 @@ impl std::fmt::Display for MeshReport {
             self.topology.boundary_edges,
             self.topology.non_manifold_edges
         )?;
+        if let Some(p) = &self.poisson
+            && p.trim_applied < self.options.poisson.trim
+        {
+            writeln!(
+                f,
+                "  trimmed at density {:.2} instead of {}: the cloud is sparser than that (median {:.2})",
+                p.trim_applied, self.options.poisson.trim, p.density_median
+            )?;
+        }
         write!(f, "  written to {}", self.path)
     }
 }
@@ -279,6 +288,7 @@ fn mesh_in_pool(
             .join(format!("mesh-{}.json", options.method.name())),
         &report,
     )?;
+    crate::refresh_report(workspace.root());
     Ok(MeshOutput { mesh, report })
 }
 
@@ -378,7 +388,13 @@ impl std::fmt::Display for TextureStageReport {
             "  visibility {:.1} s, labelling {:.1} s, patches {:.1} s, levelling {:.1} s, atlas {:.1} s",
             s.visibility_s, s.labeling_s, s.patches_s, s.leveling_s, s.atlas_s
         )?;
-        if let Some(h) = &self.held_out {
+        if let Some(h) = self.held_out.as_ref().filter(|h| h.pixels == 0) {
+            writeln!(
+                f,
+                "  held-out photos ({}): the mesh covers none of their pixels, no score",
+                h.names.join(", ")
+            )?;
+        } else if let Some(h) = &self.held_out {
             write!(
                 f,
                 "  held-out photos ({}): textured {:.2} dB",
@@ -572,6 +588,7 @@ fn texture_in_pool(
         options: options.clone(),
     };
     write_json(&workspace.report().join("texture.json"), &report)?;
+    crate::refresh_report(workspace.root());
     Ok(TextureOutput {
         mesh: textured,
         report,
@@ -641,6 +658,8 @@ fn score_held_out(
     names: &[String],
     figures: Option<&Path>,
 ) -> Result<HeldOutScore, PipelineError> {
+    // An empty Poisson mesh covers no pixel and would leave none to compare.
+    let poisson = poisson.filter(|p| !p.faces.is_empty());
     let used: Vec<TextureView> = (0..views.len())
         .filter(|i| !indices.contains(i))
         .map(|i| views[i])
@@ -735,8 +754,12 @@ fn score_held_out(
             cairn_plot::save_png(&img, &dir.join(format!("{stem}.png")))?;
         }
     }
+    // No pixel compared is no score (NaN, `null` in the JSON), not a perfect one.
     let psnr = |se: f64| {
-        let mse = se / (3 * pixels.max(1)) as f64;
+        if pixels == 0 {
+            return f64::NAN;
+        }
+        let mse = se / (3 * pixels) as f64;
         10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
     };
     Ok(HeldOutScore {

@@ -378,6 +378,7 @@ fn run(
         mapper: models.iter().map(|m| m.summary.clone()).collect(),
     };
     write_json(&workspace.report().join("summary.json"), &report)?;
+    crate::refresh_report(workspace.root());
     Ok(ReconstructOutput {
         models: models.into_iter().map(|m| m.reconstruction).collect(),
         report,

@@ -482,7 +482,7 @@ impl Chart {
 }
 
 /// Ticks at 1, 2 or 5 × 10^k covering `[lo, hi]`, about six of them, with labels.
-fn ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
+pub(crate) fn ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
     if !lo.is_finite() || !hi.is_finite() || hi <= lo {
         return Vec::new();
     }

@@ -8,6 +8,7 @@
 mod chart;
 mod draw;
 mod maps;
+pub mod report;
 
 pub use chart::{Chart, Series};
 pub use draw::{Rgb, Segment, draw_disc, draw_line, draw_matches, draw_text, hstack, text_width};

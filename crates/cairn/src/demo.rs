@@ -124,6 +124,7 @@ pub fn run(args: DemoArgs, quiet: bool) -> Result<()> {
             workspace.report().display()
         );
     }
+    crate::report::print_path(workspace.root());
     if !r.kept_its_promise() {
         bail!(
             "the demo expects every photo registered with rotation errors below {DEMO_MAX_ROTATION_ERROR_DEG}°"
@@ -170,6 +171,7 @@ fn run_keypoints(args: &DemoArgs, workspace: &Workspace) -> Result<()> {
         bail!("images were lost writing the true model");
     }
     print!("{r}");
+    crate::report::print_path(workspace.root());
     if r.reconstruction.is_none() {
         bail!("the mapper registered fewer than two images");
     }

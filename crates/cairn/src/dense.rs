@@ -85,7 +85,9 @@ pub fn run(args: DenseArgs, quiet: bool) -> Result<()> {
         model: args.model,
         ..args.flags.options(args.threads, args.seed)
     };
-    run_dense(&images, &workspace, &options, quiet)
+    run_dense(&images, &workspace, &options, quiet)?;
+    crate::report::print_path(workspace.root());
+    Ok(())
 }
 
 /// Runs the dense stage and prints its report (also for `reconstruct --dense`).

@@ -10,6 +10,7 @@ mod model;
 mod nerf;
 mod progress;
 mod reconstruct;
+mod report;
 mod sfm;
 
 use anyhow::Result;
@@ -62,6 +63,9 @@ enum Command {
     Evaluate(evaluate::EvaluateArgs),
     /// The course pipeline: calibrated images and precomputed matches to cameras and a sparse cloud.
     Sfm(sfm::SfmArgs),
+    /// The HTML report of a workspace or a radiance-field run: a 3-D view of the cameras and clouds, the
+    /// run's figures (`report/index.html`, one file that needs no network).
+    Report(report::ReportArgs),
     /// The first thing to run: a seeded synthetic scene, written as a COLMAP model and a PLY cloud.
     Demo(demo::DemoArgs),
 }
@@ -78,6 +82,7 @@ fn main() {
         Command::Features(args) => features::run_features(args, quiet),
         Command::Match(args) => features::run_match(args, quiet),
         Command::Reconstruct(args) => reconstruct::run(args, quiet),
+        Command::Report(args) => report::run(args),
         Command::Dense(args) => dense::run(args, quiet),
         Command::Mesh(args) => mesh::run_mesh(args, quiet),
         Command::Texture(args) => mesh::run_texture(args, quiet),

@@ -111,7 +111,9 @@ pub fn run_mesh(args: MeshArgs, quiet: bool) -> Result<()> {
         &workspace,
         &args.flags.options(args.model, args.threads),
         quiet,
-    )
+    )?;
+    crate::report::print_path(workspace.root());
+    Ok(())
 }
 
 /// Meshes and prints the report (also for `reconstruct --mesh`).
@@ -123,7 +125,9 @@ pub fn mesh_workspace(workspace: &Workspace, options: &MeshOptions, quiet: bool)
 
 pub fn run_texture(args: TextureArgs, quiet: bool) -> Result<()> {
     let workspace = Workspace::open(&args.workspace)?;
-    texture_workspace(&workspace, &args.options(), quiet)
+    texture_workspace(&workspace, &args.options(), quiet)?;
+    crate::report::print_path(workspace.root());
+    Ok(())
 }
 
 /// Textures and prints the report (also for `reconstruct --texture`).

@@ -340,6 +340,9 @@ fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
         report.psnr,
         report.checkpoint.display()
     );
+    if cairn_pipeline::refresh_report(&a.out).is_some() {
+        crate::report::print_path(&a.out);
+    }
     Ok(())
 }
 

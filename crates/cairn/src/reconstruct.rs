@@ -140,5 +140,6 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> Result<()> {
         };
         crate::mesh::texture_workspace(&workspace, &options, quiet)?;
     }
+    crate::report::print_path(workspace.root());
     Ok(())
 }

@@ -56,5 +56,6 @@ pub fn run(args: SfmArgs, quiet: bool) -> Result<()> {
     )?;
     print!("{}", out.summary);
     println!("model in {}", workspace.sparse(0).display());
+    crate::report::print_path(workspace.root());
     Ok(())
 }

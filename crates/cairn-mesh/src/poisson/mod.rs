@@ -74,8 +74,10 @@ pub struct PoissonOptions {
     /// Faces with a vertex whose density value (an octree depth estimate, see the module docs) is below
     /// `trim` are removed; 0 keeps all. Default 10, COLMAP's `poisson_mesher` default. The value grows
     /// by 1 for each 4× more samples per area: 500 k points over a 3-unit scene give about 9 (Open3D's
-    /// density gives 8.9 on the same cloud), so the default keeps only clouds denser than that;
-    /// [`PoissonReport::density_median`] tells where a cloud's samples are.
+    /// density gives 8.9 on the same cloud). A `trim` above [`PoissonReport::density_median`] − 0.5
+    /// (half the typical density) would cut away the typical samples themselves, so the value applied is
+    /// at most that
+    /// ([`PoissonReport::trim_applied`]): a sparse cloud loses its thin regions, not its whole surface.
     pub trim: f64,
     /// With `trim > 0`, the pieces left whose area is below this fraction of the trimmed mesh's are
     /// removed too (PoissonRecon's SurfaceTrimmer `--aRatio`, whose default this is). Default 0.001, in
@@ -204,6 +206,8 @@ pub struct PoissonReport {
     /// The median density value (see the module docs) of the untrimmed mesh's vertices: where the
     /// samples are typical. A `trim` one below it removes regions with a quarter of the typical density.
     pub density_median: f64,
+    /// The trim applied: [`PoissonOptions::trim`], lowered to `density_median − 0.5` where it was above.
+    pub trim_applied: f64,
     /// Vertices and faces before trimming.
     pub untrimmed_vertices: usize,
     pub untrimmed_faces: usize,
@@ -664,8 +668,9 @@ fn reconstruct(
         let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
         report.density_median = *m as f64;
     }
-    if options.trim > 0.0 {
-        raw.trim(options.trim as f32);
+    report.trim_applied = options.trim.min(report.density_median - 0.5).max(0.0);
+    if report.trim_applied > 0.0 {
+        raw.trim(report.trim_applied as f32);
         if options.trim_island_ratio > 0.0 {
             raw.remove_small_pieces(options.trim_island_ratio);
         }
