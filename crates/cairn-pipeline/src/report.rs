@@ -1128,7 +1128,17 @@ fn dense_section(page: &mut Page, report_dir: &Path, shown: &mut Vec<PathBuf>) {
             &format!("{:.1} s in all.", num(&d, "total_seconds").unwrap_or(0.0)),
         );
     }
-    let facts: Vec<Vec<String>> = d
+    html += &facts_table(&d);
+    html += "<h3>Depth maps</h3>";
+    html += &gallery(report_dir, "depth", 8, shown);
+    html += "<h3>Normal maps</h3>";
+    html += &gallery(report_dir, "normal", 8, shown);
+    page.section("Dense", html);
+}
+
+/// A stage report's top-level numbers and strings as a two-column table (none: nothing).
+fn facts_table(report: &Value) -> String {
+    let facts: Vec<Vec<String>> = report
         .as_object()
         .map(|o| {
             o.iter()
@@ -1137,14 +1147,11 @@ fn dense_section(page: &mut Page, report_dir: &Path, shown: &mut Vec<PathBuf>) {
                 .collect()
         })
         .unwrap_or_default();
-    if !facts.is_empty() {
-        html += &table(&["", ""], &facts);
+    if facts.is_empty() {
+        String::new()
+    } else {
+        table(&["", ""], &facts)
     }
-    html += "<h3>Depth maps</h3>";
-    html += &gallery(report_dir, "depth", 8, shown);
-    html += "<h3>Normal maps</h3>";
-    html += &gallery(report_dir, "normal", 8, shown);
-    page.section("Dense", html);
 }
 
 fn scalar(v: &Value) -> String {
@@ -1175,16 +1182,7 @@ fn surfaces_section(page: &mut Page, report_dir: &Path, shown: &mut Vec<PathBuf>
                 format!("{} mesh", capitalise(kind))
             }
         );
-        let facts: Vec<Vec<String>> = r
-            .as_object()
-            .map(|o| {
-                o.iter()
-                    .filter(|(_, v)| v.is_number() || v.is_string())
-                    .map(|(k, v)| vec![escape(&k.replace('_', " ")), escape(&scalar(v))])
-                    .collect()
-            })
-            .unwrap_or_default();
-        html += &table(&["", ""], &facts);
+        html += &facts_table(&r);
         html += "<div class=\"gallery\">";
         for side in ["front", "back"] {
             let file = format!("mesh-{kind}-{side}.png");
@@ -1280,7 +1278,7 @@ fn nerf_section(page: &mut Page, root: &Path, dir: &Path, shown: &mut Vec<PathBu
     });
     if let Some(render) = last_render {
         let truth = val_dir.join("held_out.png");
-        html += "<h3>Held-out view</h3><div class=\"gallery\">";
+        html += "<h3>Held-out view</h3><div class=\"gallery triplet\">";
         if truth.is_file() {
             let _ = write!(
                 html,

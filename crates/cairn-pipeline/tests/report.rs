@@ -263,3 +263,29 @@ fn bad_input_is_an_error_that_names_the_file() {
         before
     );
 }
+
+#[test]
+fn a_radiance_field_run_gets_its_curve_and_held_out_triplet() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path();
+    std::fs::write(
+        run.join("progress.csv"),
+        "step,seconds,loss,batch_psnr,val_psnr\n50,10.00,0.01,20.000,\n100,20.00,0.005,23.000,21.500\n",
+    )
+    .unwrap();
+    std::fs::create_dir(run.join("val")).unwrap();
+    let photo = image::RgbImage::from_pixel(8, 6, image::Rgb([200, 100, 50]));
+    let render = image::RgbImage::from_pixel(8, 6, image::Rgb([190, 100, 50]));
+    photo.save(run.join("val/held_out.png")).unwrap();
+    render.save(run.join("val/step_000100.png")).unwrap();
+    let s = write_report(run, &ReportOptions::default()).unwrap();
+    assert_eq!((s.points, s.cameras), (0, 0));
+    assert_eq!(s.sections, ["Radiance field"]);
+    let html = std::fs::read_to_string(run.join("report/index.html")).unwrap();
+    assert!(html.contains("PSNR against training time"));
+    assert!(html.contains("21.50 dB"), "the held-out PSNR card");
+    assert!(html.contains("src=\"../val/held_out.png\""));
+    assert!(html.contains("src=\"../val/step_000100.png\""));
+    // The error image is computed and inlined.
+    assert!(html.contains("src=\"data:image/png;base64,"));
+}

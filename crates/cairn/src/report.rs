@@ -34,12 +34,18 @@ pub fn run(args: ReportArgs) -> Result<()> {
         ..ReportOptions::default()
     };
     let s = write_report(&args.folder, &options)?;
+    let view = if s.points + s.cameras > 0 {
+        format!(
+            "{} points and {} cameras in the 3-D view",
+            s.points, s.cameras
+        )
+    } else {
+        "no 3-D view".into()
+    };
     println!(
-        "report: {} ({:.1} MB; {} points and {} cameras in the 3-D view; {}; {:.1} s)",
+        "report: {} ({:.1} MB; {view}; {}; {:.1} s)",
         s.path.display(),
         s.bytes as f64 / 1e6,
-        s.points,
-        s.cameras,
         if s.sections.is_empty() {
             "no sections".to_string()
         } else {

@@ -61,6 +61,21 @@ fn unity_hall_writes_model_summary_and_figures() {
     let model = cairn_io::colmap::read_model(&out.join("sparse/0")).unwrap();
     assert_eq!(model.num_reg_images(), 5);
 
+    // The course's figures are in the HTML report, with the cameras and their photos in the 3-D view.
+    let page = std::fs::read_to_string(out.join("report/index.html")).unwrap();
+    assert!(String::from_utf8_lossy(&o.stdout).contains("report/index.html"));
+    for f in [
+        "matches_1_2_before.png",
+        "model_top_side.png",
+        "<h2>Figures</h2>",
+    ] {
+        assert!(page.contains(f), "the report lacks {f}");
+    }
+    assert_eq!(
+        page.matches("\"thumb\":\"data:image/jpeg;base64,").count(),
+        5
+    );
+
     // Against COLMAP 3.8 on the same images and K: every rotation within 0.5° once the model is aligned
     // by its poses (the five centres lie near a line, which leaves the centre-only alignment a roll).
     let Some(colmap) = cairn_testkit::data::dataset("colmap-reference/unity-hall-colmap-3.8/text")

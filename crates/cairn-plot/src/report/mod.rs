@@ -167,9 +167,15 @@ impl Page {
         h
     }
 
-    /// Writes the page to `path` through a temporary file renamed into place.
+    /// Writes the page to `path` through a temporary file renamed into place, creating the folder.
     pub fn write(&self, path: &Path) -> Result<u64, IoError> {
         let html = self.render();
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| IoError::Io {
+                path: dir.to_path_buf(),
+                source: e,
+            })?;
+        }
         write_atomic(path, |w| {
             use std::io::Write;
             w.write_all(html.as_bytes()).map_err(|e| IoError::Io {
