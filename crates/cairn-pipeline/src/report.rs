@@ -80,6 +80,19 @@ pub fn write_report(root: &Path, options: &ReportOptions) -> Result<ReportSummar
         });
     }
     let report_dir = root.join("report");
+    // A page is written only into a folder Cairn made (not, say, a folder of photos given by mistake).
+    if !["sparse", "dense", "report", "progress.csv", "nerf"]
+        .iter()
+        .any(|p| root.join(p).exists())
+    {
+        return Err(PipelineError::Io {
+            path: root.to_path_buf(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "not a folder Cairn wrote (no sparse/, dense/, report/ or progress.csv in it)",
+            ),
+        });
+    }
     let name = root
         .canonicalize()
         .ok()

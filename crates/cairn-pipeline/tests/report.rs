@@ -249,6 +249,13 @@ fn bad_input_is_an_error_that_names_the_file() {
     let e = write_report(&missing, &ReportOptions::default()).unwrap_err();
     assert!(e.to_string().contains("nothing-here"), "{e}");
 
+    // A folder Cairn did not write (photos, say) gets no report folder.
+    let photos = dir.path().join("photos");
+    std::fs::create_dir(&photos).unwrap();
+    let e = write_report(&photos, &ReportOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("not a folder Cairn wrote"), "{e}");
+    assert!(!photos.join("report").exists());
+
     let workspace = demo_workspace(&dir.path().join("ws"));
     // An unreadable summary is left out with a warning; the page is still written.
     std::fs::write(workspace.report().join("summary.json"), "{ not json").unwrap();
