@@ -250,10 +250,37 @@ pub fn heat_map(title: &str, labels: &[String], values: &[f64], value_name: &str
     let n = labels.len();
     let size = 520.0;
     let cell = size / n.max(1) as f64;
-    let (l, t) = (10.0, 30.0);
+    // Rows are named where the names fit beside them (columns are in the same order).
+    let named = n <= 48;
+    let (l, t) = (if named { 120.0 } else { 10.0 }, 30.0);
     let mut s = svg_open(size + l + 90.0, size + t + 10.0, title);
     let max = values.iter().copied().fold(0.0f64, f64::max).max(1e-12);
     let tooltips = n <= 160;
+    if named {
+        for (i, name) in labels.iter().enumerate() {
+            let short: String = if name.chars().count() > 20 {
+                let tail: String = name
+                    .chars()
+                    .rev()
+                    .take(19)
+                    .collect::<Vec<_>>()
+                    .into_iter()
+                    .rev()
+                    .collect();
+                format!("…{tail}")
+            } else {
+                name.clone()
+            };
+            let _ = write!(
+                s,
+                "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\" class=\"tick\" font-size=\"{:.1}\">{}</text>",
+                l - 4.0,
+                t + cell * (i as f64 + 0.5) + cell.min(11.0) * 0.35,
+                cell.min(11.0),
+                escape(&short)
+            );
+        }
+    }
     let _ = write!(
         s,
         "<rect x=\"{l}\" y=\"{t}\" width=\"{size}\" height=\"{size}\" fill=\"#f4f4f4\"/>"
