@@ -49,6 +49,11 @@ pub enum PipelineError {
     /// The dense workspace has no mesh to texture.
     #[error("{}: no mesh here (run `cairn mesh` first)", path.display())]
     NoMesh { path: PathBuf },
+    /// A radiance field's density has no surface at the threshold asked for.
+    #[error(
+        "{report}: no surface at this density (see occupied share; lower --density-threshold or widen --bound)"
+    )]
+    NoSurface { report: String },
     /// Meshing or texturing refused its input; `path` is the file it came from.
     #[error("{}: {source}", path.display())]
     Mesh {

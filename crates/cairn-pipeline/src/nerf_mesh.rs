@@ -166,3 +166,21 @@ pub fn nerf_mesh(
     };
     Ok((mesh, report))
 }
+
+/// [`nerf_mesh`] written to `out` as a coloured PLY mesh; a field with no surface at the threshold is an
+/// error ([`PipelineError::NoSurface`]) and writes nothing.
+pub fn write_nerf_mesh(
+    checkpoint: &Path,
+    out: &Path,
+    options: &NerfMeshOptions,
+    progress: &dyn Progress,
+) -> Result<NerfMeshReport, PipelineError> {
+    let (mesh, report) = nerf_mesh(checkpoint, options, progress)?;
+    if mesh.faces.is_empty() {
+        return Err(PipelineError::NoSurface {
+            report: report.to_string(),
+        });
+    }
+    cairn_io::ply::write_mesh_ply(out, &mesh, cairn_io::ply::PlyOptions::default())?;
+    Ok(report)
+}

@@ -13,7 +13,7 @@ use cairn_pipeline::nerf::{
     PngWriter, RenderViews, engine_for_rendering, orbit_circle, psnr_curve, render_views_of,
     training_set, write_orbit_gif,
 };
-use cairn_pipeline::nerf_mesh::{NerfMeshOptions, nerf_mesh};
+use cairn_pipeline::nerf_mesh::{NerfMeshOptions, write_nerf_mesh};
 use cairn_pipeline::with_threads;
 use clap::{Args, Subcommand, ValueEnum};
 
@@ -389,13 +389,7 @@ fn mesh(a: MeshArgs, bars: &Bars) -> Result<()> {
         density_threshold: a.density_threshold,
         bound: a.bound,
     };
-    let (mesh, report) = nerf_mesh(&a.checkpoint, &options, bars)?;
-    if mesh.faces.is_empty() {
-        bail!(
-            "{report}: no surface at this density (see occupied share; lower --density-threshold or widen --bound)"
-        );
-    }
-    cairn_io::ply::write_mesh_ply(&a.out, &mesh, cairn_io::ply::PlyOptions::default())?;
+    let report = write_nerf_mesh(&a.checkpoint, &a.out, &options, bars)?;
     println!("{report}");
     println!("mesh: {}", a.out.display());
     Ok(())
