@@ -694,21 +694,26 @@ fn simplify(
     }
 }
 
+/// One bar per stage of a report's `stages` array (named by `name_key`), noting the re-used ones.
+fn stage_bars(stages: &[Value], name_key: &str) -> Vec<Bar> {
+    stages
+        .iter()
+        .map(|s| Bar {
+            label: text(s, name_key),
+            value: num(s, "seconds").unwrap_or(0.0),
+            note: if s.get("reused").and_then(Value::as_bool) == Some(true) {
+                "re-used".into()
+            } else {
+                String::new()
+            },
+        })
+        .collect()
+}
+
 fn run_section(page: &mut Page, summary: &Value) {
     let mut html = String::new();
     if let Some(stages) = summary.get("stages").and_then(Value::as_array) {
-        let bars: Vec<Bar> = stages
-            .iter()
-            .map(|s| Bar {
-                label: text(s, "name"),
-                value: num(s, "seconds").unwrap_or(0.0),
-                note: if s.get("reused").and_then(Value::as_bool) == Some(true) {
-                    "re-used".into()
-                } else {
-                    String::new()
-                },
-            })
-            .collect();
+        let bars = stage_bars(stages, "name");
         let total = num(summary, "total_seconds").unwrap_or(0.0);
         html += &svg::caption(
             svg::bar_chart("Time per stage", &bars, "s"),
@@ -1128,14 +1133,7 @@ fn dense_section(page: &mut Page, report_dir: &Path, shown: &mut Vec<PathBuf>) {
     };
     let mut html = String::new();
     if let Some(stages) = d.get("stages").and_then(Value::as_array) {
-        let bars: Vec<Bar> = stages
-            .iter()
-            .map(|s| Bar {
-                label: text(s, "stage"),
-                value: num(s, "seconds").unwrap_or(0.0),
-                note: String::new(),
-            })
-            .collect();
+        let bars = stage_bars(stages, "stage");
         html += &svg::caption(
             svg::bar_chart("Dense stages", &bars, "s"),
             &format!("{:.1} s in all.", num(&d, "total_seconds").unwrap_or(0.0)),
