@@ -29,3 +29,20 @@ pub enum CoreError {
     #[error("{what} is not finite: {value:?}")]
     NonFinite { what: &'static str, value: Vec<f64> },
 }
+
+/// The message a user reads for `err`: the error and its causes, `: `-separated, leaving out a cause that
+/// the message already ends with (library errors print their source themselves: "FILE: no such file").
+/// The binary and the Python package both print errors through this, so the text is the same in both.
+pub fn error_message(err: &(dyn std::error::Error + 'static)) -> String {
+    let mut message = err.to_string();
+    let mut cause = err.source();
+    while let Some(c) = cause {
+        let text = c.to_string();
+        if !message.ends_with(&text) {
+            message.push_str(": ");
+            message.push_str(&text);
+        }
+        cause = c.source();
+    }
+    message
+}

@@ -39,7 +39,7 @@ pub mod rotation;
 pub mod sim3;
 
 pub use camera::{Camera, CameraModel};
-pub use error::CoreError;
+pub use error::{CoreError, error_message};
 pub use ids::{CameraId, ImageId, Point3DId};
 pub use progress::{NoProgress, Progress, Stage};
 pub use rigid::Rigid3;

@@ -191,6 +191,9 @@ pub struct TrainReport {
     pub trained_s: f64,
     /// The run stopped at [`TrainOptions::time_budget_s`], before [`TrainOptions::steps`].
     pub budget_reached: bool,
+    /// The caller asked it to stop ([`cairn_core::Progress::stop_requested`]); the checkpoint holds the
+    /// last step, and `--resume` goes on from it.
+    pub interrupted: bool,
     /// Moving averages of the batches' loss and PSNR at the end (NaN when no step was taken).
     pub loss: f64,
     pub psnr: f64,
@@ -331,11 +334,16 @@ impl Trainer {
         let mut status = Status::default();
         let mut validation_psnr = None;
         let mut budget_reached = false;
+        let mut interrupted = false;
         progress.begin(Stage::Training, o.steps);
         progress.advance_to(self.engine.step());
         while self.engine.step() < o.steps {
             if o.time_budget_s.is_some_and(|b| elapsed() >= b) {
                 budget_reached = true;
+                break;
+            }
+            if progress.stop_requested() {
+                interrupted = true;
                 break;
             }
             let precrop = self.engine.step() < o.precrop_steps && !self.central.is_empty();
@@ -381,6 +389,7 @@ impl Trainer {
             step: self.engine.step(),
             trained_s,
             budget_reached,
+            interrupted,
             loss: status.loss,
             psnr: status.psnr,
             validation_psnr,

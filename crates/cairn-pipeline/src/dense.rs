@@ -34,7 +34,7 @@ use nalgebra::{Vector2, Vector3};
 use serde::Serialize;
 use tracing::warn;
 
-use crate::{PipelineError, Workspace, with_threads, write_json};
+use crate::{PipelineError, Workspace, stop_if_asked, with_threads, write_json};
 
 /// Options of [`dense`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -373,6 +373,7 @@ fn dense_in_pool(
     progress.begin(Stage::Stereo, images.len() as u64);
     let mut photometric: Vec<Option<DepthNormalMap>> = Vec::with_capacity(images.len());
     for (i, im) in images.iter().enumerate() {
+        stop_if_asked(progress, Stage::Stereo)?;
         let map = if reports[i].skipped.is_some() {
             None
         } else if let Some(map) = read_maps(&out, im, MapKind::Photometric)? {
@@ -401,6 +402,7 @@ fn dense_in_pool(
     progress.begin(Stage::GeometricStereo, images.len() as u64);
     let mut geometric: Vec<Option<DepthNormalMap>> = Vec::with_capacity(images.len());
     for (i, im) in images.iter().enumerate() {
+        stop_if_asked(progress, Stage::GeometricStereo)?;
         let Some(own) = &photometric[i] else {
             geometric.push(None);
             progress.advance_to(i as u64 + 1);

@@ -61,6 +61,10 @@ pub enum PipelineError {
         #[source]
         source: cairn_mesh::MeshError,
     },
+    /// The caller asked the work to stop ([`cairn_core::Progress::stop_requested`]); what was finished
+    /// is kept, and a new run resumes from it.
+    #[error("interrupted during {stage}: the finished work is kept; run again to resume")]
+    Interrupted { stage: cairn_core::Stage },
     #[error(transparent)]
     Features(#[from] cairn_features::FeaturesError),
     #[error(transparent)]

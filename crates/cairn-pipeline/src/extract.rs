@@ -150,6 +150,7 @@ pub fn extract_folder(
     let chunk = 2 * rayon::current_num_threads().max(1);
     let mut done = 0;
     for batch in todo.chunks(chunk) {
+        crate::stop_if_asked(progress, Stage::Features)?;
         type Extracted = (Features, Vec<[u8; 3]>);
         let results: Vec<(Result<Extracted, FeaturesError>, Option<ExifFocal>)> = batch
             .par_iter()

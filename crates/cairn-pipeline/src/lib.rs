@@ -97,6 +97,19 @@ pub fn with_threads<T: Send>(
     }
 }
 
+/// Stops between units of work when the caller asks ([`cairn_core::Progress::stop_requested`]): what
+/// was finished is on disk and a new run resumes from it.
+pub(crate) fn stop_if_asked(
+    progress: &dyn cairn_core::Progress,
+    stage: cairn_core::Stage,
+) -> Result<(), PipelineError> {
+    if progress.stop_requested() {
+        Err(PipelineError::Interrupted { stage })
+    } else {
+        Ok(())
+    }
+}
+
 /// Writes `value` as pretty JSON to `path` through a temporary file renamed into place, creating the
 /// folder.
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), PipelineError> {

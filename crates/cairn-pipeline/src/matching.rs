@@ -44,6 +44,7 @@ pub fn match_database(
     let done = std::sync::atomic::AtomicUsize::new(0);
     // Batches of pairs keep the written order fixed and the memory of pending results small.
     for batch in pairs.chunks(64) {
+        crate::stop_if_asked(progress, Stage::Matching)?;
         let results: Vec<Result<Vec<[u32; 2]>, _>> = batch
             .par_iter()
             .map(|&(i, j)| {

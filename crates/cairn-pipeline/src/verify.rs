@@ -62,6 +62,7 @@ pub fn verify_database(
     let no_keypoints = Vec::new();
     let db_path = db.path().to_path_buf();
     for batch in pairs.chunks(64) {
+        crate::stop_if_asked(progress, Stage::Verification)?;
         let matches: Vec<Vec<(u32, u32)>> = batch
             .iter()
             .map(|p| db.read_matches(p.image_a, p.image_b))

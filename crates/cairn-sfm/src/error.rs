@@ -7,6 +7,9 @@ use thiserror::Error;
 /// image that does not register) is not an error: it is reported in [`crate::SfmSummary`].
 #[derive(Debug, Error)]
 pub enum SfmError {
+    /// The caller asked the mapper to stop ([`cairn_core::Progress::stop_requested`]).
+    #[error("interrupted during mapping: the database is kept; run again to map from it")]
+    Interrupted,
     #[error("option {field} = {value}: {reason}")]
     InvalidOption {
         field: &'static str,

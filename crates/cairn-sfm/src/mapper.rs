@@ -72,6 +72,9 @@ impl Progress for Offset<'_> {
     fn advance_to(&self, done: u64) {
         self.progress.advance_to(done + self.offset as u64);
     }
+    fn stop_requested(&self) -> bool {
+        self.progress.stop_requested()
+    }
 }
 
 /// The incremental mapper, with validated options.
@@ -490,6 +493,9 @@ impl Mapper {
             let mut attempts: HashMap<ImageId, (usize, usize)> = HashMap::new();
             let mut last_global = state.rec.num_reg_images();
             loop {
+                if progress.stop_requested() {
+                    return Err(SfmError::Interrupted);
+                }
                 let counts = state.count_2d3d();
                 // The image whose correspondences cover its frame best (COLMAP's visibility pyramid):
                 // many points bunched in a corner constrain a pose less than fewer spread out.

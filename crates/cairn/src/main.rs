@@ -90,23 +90,9 @@ fn main() {
         Command::Nerf { command } => nerf::run(command, quiet),
     };
     if let Err(err) = result {
-        eprintln!("error: {}", error_chain(&err));
+        eprintln!("error: {}", cairn_core::error_message(err.as_ref()));
         std::process::exit(1);
     }
-}
-
-/// The error and its causes, `: `-separated, leaving out a cause that its error's message already ends with
-/// (the library errors print their source themselves: "FILE: no such file").
-fn error_chain(err: &anyhow::Error) -> String {
-    let mut message = err.to_string();
-    for cause in err.chain().skip(1) {
-        let cause = cause.to_string();
-        if !message.ends_with(&cause) {
-            message.push_str(": ");
-            message.push_str(&cause);
-        }
-    }
-    message
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
