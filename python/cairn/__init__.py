@@ -1,7 +1,28 @@
-"""Cairn: 3-D reconstruction on the CPU (structure from motion, multi-view stereo, meshes, radiance fields).
+"""Cairn: 3-D reconstruction on the CPU — structure from motion, multi-view stereo, meshes, radiance fields.
 
-The native module ``cairn._cairn`` holds the work; this package re-exports it with the options classes.
+The model classes mirror pycolmap (``Reconstruction``, ``Camera``, ``Image``, ``Point3D``, ``Rigid3``) and
+read and write COLMAP's text and binary models; bulk data comes as NumPy arrays, the points as views of the
+model's own memory. The stages (``extract_features``, ``match_exhaustive``, ``verify``, ``reconstruct``,
+``dense``, ``evaluate``) write COLMAP workspaces as the ``cairn`` command does. Errors are exceptions with
+the message the command prints: ``ValueError`` for a bad option (naming it), ``FileNotFoundError``,
+``KeyboardInterrupt`` when Ctrl-C stopped the work, and ``CairnError`` for everything else.
 """
 
-from ._cairn import *  # noqa: F401,F403
-from ._cairn import __version__, CairnError  # noqa: F401
+from ._cairn import (  # noqa: F401
+    CairnError,
+    Camera,
+    DenseOptions,
+    Image,
+    Point3D,
+    Reconstruction,
+    ReconstructOptions,
+    Rigid3,
+    Rotation3,
+    __version__,
+    extract_features,
+    match_exhaustive,
+    match_sequential,
+    verify,
+)
+from ._report import Report  # noqa: F401
+from .pipeline import CourseResult, DenseResult, ReconstructResult, course, dense, evaluate, reconstruct  # noqa: F401
