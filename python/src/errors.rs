@@ -49,7 +49,6 @@ fn pipeline_kind(e: &PipelineError) -> Kind {
         PipelineError::Sfm(cairn_sfm::SfmError::InvalidOption { .. }) => Kind::Value,
         PipelineError::Io { source, .. } => io_kind(source),
         PipelineError::File(f) => file_kind(f),
-        PipelineError::NoImages { .. } => Kind::NotFound,
         PipelineError::Nerf(cairn_nerf::NerfError::Config { .. }) => Kind::Value,
         _ => Kind::Other,
     }
