@@ -19,6 +19,7 @@ from ._cairn import (  # noqa: F401
     Rigid3,
     Rotation3,
     __version__,
+    bundle_adjust,
     extract_features,
     match_exhaustive,
     match_sequential,

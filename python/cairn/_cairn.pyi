@@ -193,4 +193,7 @@ def dense_native(workspace: _Path, images_dir: Optional[_Path] = None, options: 
 def evaluate_native(model: Union[Reconstruction, _Path], ground_truth: _Path, format: str, align: str = "centers") -> str: ...
 def course_native(matches_dir: _Path, out: _Path, calibration: Optional[_Path] = None, num_images: Optional[int] = None, figures: bool = False, progress: _Progress = None) -> tuple[str, Reconstruction]: ...
 
+def bundle_adjust(reconstruction: Reconstruction, *, max_iterations: int = 100, function_tolerance: float = 1e-6, loss: str = "trivial", loss_scale_px: float = 1.0, refine_focal_length: bool = True, refine_principal_point: bool = False, refine_extra_params: bool = True, fix_poses: bool = False, threads: Optional[int] = None) -> dict[str, Any]:
+    """Bundle adjustment of the whole model in place (COLMAP's ``bundle_adjuster``)."""
+
 # ---- the estimators, bundle adjustment and NeRF (merged below) ----

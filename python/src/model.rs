@@ -34,6 +34,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPoint3D>()?;
     m.add_class::<PyReconstruction>()?;
     m.add_class::<ModelArray>()?;
+    m.add_function(wrap_pyfunction!(bundle_adjust, m)?)?;
     Ok(())
 }
 
@@ -1377,4 +1378,98 @@ pub fn reconstruction_list<'py>(
         .map(|m| reconstruction_object(py, m))
         .collect::<PyResult<Vec<_>>>()?;
     PyList::new(py, objects)
+}
+
+/// Bundle adjustment of a whole model, as COLMAP's `bundle_adjuster`: every registered pose, every point
+/// and the chosen intrinsics refined (the first two registered images fix the gauge). `loss` is
+/// "trivial", "huber", "cauchy" or "soft_l1" with `loss_scale_px`. The model changes in place (live
+/// NumPy views see the new positions) only when the result is usable. Returns a dict: num_iterations,
+/// initial_cost, final_cost (half the sum of squared errors, px²), termination, usable.
+#[pyfunction]
+#[pyo3(signature = (reconstruction, *, max_iterations=100, function_tolerance=1e-6, loss="trivial",
+    loss_scale_px=1.0, refine_focal_length=true, refine_principal_point=false,
+    refine_extra_params=true, fix_poses=false, threads=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn bundle_adjust<'py>(
+    py: Python<'py>,
+    reconstruction: &Bound<'py, PyReconstruction>,
+    max_iterations: usize,
+    function_tolerance: f64,
+    loss: &str,
+    loss_scale_px: f64,
+    refine_focal_length: bool,
+    refine_principal_point: bool,
+    refine_extra_params: bool,
+    fix_poses: bool,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyDict>> {
+    use cairn_optim::Loss;
+    if !(loss_scale_px.is_finite() && loss_scale_px > 0.0) {
+        return Err(value_error(
+            "loss_scale_px",
+            format!("must be positive, got {loss_scale_px}"),
+        ));
+    }
+    let loss = match loss {
+        "trivial" => Loss::Trivial,
+        "huber" => Loss::Huber {
+            scale_px: loss_scale_px,
+        },
+        "cauchy" => Loss::Cauchy {
+            scale_px: loss_scale_px,
+        },
+        "soft_l1" => Loss::SoftL1 {
+            scale_px: loss_scale_px,
+        },
+        other => {
+            return Err(value_error(
+                "loss",
+                format!("unknown loss {other:?} (trivial, huber, cauchy or soft_l1)"),
+            ));
+        }
+    };
+    if threads == Some(0) {
+        return Err(value_error(
+            "threads",
+            "must be at least 1 (or None for all cores)",
+        ));
+    }
+    let options = cairn_sfm::ModelBaOptions {
+        max_iterations,
+        function_tolerance,
+        loss,
+        refine: cairn_optim::IntrinsicsGroups {
+            focal: refine_focal_length,
+            principal_point: refine_principal_point,
+            extra: refine_extra_params,
+        },
+        fix_poses,
+        num_threads: threads.unwrap_or(0),
+    };
+    // The solve runs on a copy without the GIL; the result is written back in place.
+    let mut model = reconstruction.borrow().inner.clone();
+    let report = py
+        .detach(|| cairn_sfm::bundle_adjust_model(&mut model, &options))
+        .py()?;
+    let d = PyDict::new(py);
+    match report {
+        Some(r) => {
+            if r.usable {
+                reconstruction
+                    .borrow_mut()
+                    .replace(model, "adjust the model")?;
+            }
+            d.set_item("num_iterations", r.num_iterations)?;
+            d.set_item("initial_cost", r.initial_cost)?;
+            d.set_item("final_cost", r.final_cost)?;
+            d.set_item("termination", r.termination)?;
+            d.set_item("usable", r.usable)?;
+        }
+        None => {
+            d.set_item("num_iterations", 0)?;
+            d.set_item("termination", "the model has no observations")?;
+            d.set_item("usable", false)?;
+        }
+    }
+    Ok(d)
 }

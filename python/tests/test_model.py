@@ -230,3 +230,29 @@ def test_errors_name_the_file(tmp_path, temple_model):
         (bad / name).write_bytes((temple_model / name).read_bytes()[:37])
     with pytest.raises(cairn.CairnError, match=r"\.bin"):
         cairn.Reconstruction(bad)
+
+
+def test_bundle_adjust_brings_a_disturbed_model_back(temple_model):
+    rec = cairn.Reconstruction(temple_model)
+    rec.update_reprojection_errors()
+    truth_error = rec.compute_mean_reprojection_error()
+    view = rec.points_xyz()
+    rng = np.random.default_rng(3)
+    scale = np.ptp(view, axis=0).max()
+    view += rng.normal(scale=2e-3 * scale, size=view.shape)
+    for image_id in rec.reg_image_ids()[2:]:
+        image = rec.images[image_id]
+        pose = image.cam_from_world
+        nudge = cairn.Rotation3.from_angle_axis(rng.normal(scale=2e-3, size=3))
+        image.cam_from_world = cairn.Rigid3(nudge * pose.rotation, pose.translation)
+    rec.update_reprojection_errors()
+    disturbed = rec.compute_mean_reprojection_error()
+    assert disturbed > 3 * truth_error
+    before = view.copy()
+    report = cairn.bundle_adjust(rec, refine_focal_length=False, refine_extra_params=False)
+    assert report["usable"] and report["final_cost"] < 0.1 * report["initial_cost"]
+    # Written in place: the live view sees the adjusted points.
+    assert not np.allclose(view, before)
+    assert rec.compute_mean_reprojection_error() < 1.1 * truth_error
+    with pytest.raises(ValueError, match="loss"):
+        cairn.bundle_adjust(rec, loss="l3")

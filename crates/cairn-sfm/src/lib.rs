@@ -26,6 +26,7 @@
 //! from [`MapperOptions::seed`] (a pair's from the seed and its image ids, [`pair_seed`]), and nothing iterates a hash map where order matters: the same input and
 //! seed give the same model.
 
+mod ba;
 mod error;
 mod input;
 mod mapper;
@@ -33,6 +34,7 @@ mod options;
 mod summary;
 mod verification;
 
+pub use ba::{ModelBaOptions, bundle_adjust_model};
 pub use cairn_optim::IntrinsicsGroups;
 pub use error::SfmError;
 pub use input::{InputImage, MatchGraph, Node, PairInput, Tracks};

@@ -9,7 +9,9 @@ use cairn_geometry::{
     AbsolutePoseEstimator, PoseRefineOptions, Ransac, RansacOptions, TwoViewConfiguration,
     refine_pose, triangulate_dlt, triangulate_nonlinear, triangulation_angle_rad,
 };
-use cairn_optim::{BundleProblem, IntrinsicsGroups, Loss, SolverOptions, solve};
+use cairn_optim::{IntrinsicsGroups, Loss, SolverOptions};
+
+use crate::ba::{Adjustment, adjust};
 use cairn_scene::{Image, Reconstruction, TrackElement};
 use nalgebra::{Matrix3x4, Vector2, Vector3};
 use rayon::prelude::*;
@@ -1053,70 +1055,6 @@ impl State<'_> {
         fix_scale: bool,
         refine: IntrinsicsGroups,
     ) -> Result<Option<BaReport>, SfmError> {
-        let mut problem = BundleProblem::new();
-        let mut poses = BTreeMap::new();
-        let mut intrinsics = BTreeMap::new();
-        let mut point_ids = Vec::with_capacity(points.len());
-        for &pid in points {
-            let Some(point) = self.rec.point3d(pid) else {
-                continue;
-            };
-            let ppid = problem.add_point(point.xyz)?;
-            point_ids.push((pid, ppid));
-            for el in point.track() {
-                let Some(image) = self.rec.image(el.image_id) else {
-                    continue;
-                };
-                let (Some(camera), Some(p2d)) = (
-                    self.rec.camera(image.camera_id()),
-                    image.point2d(el.point2d_idx),
-                ) else {
-                    continue;
-                };
-                if !image.is_registered() {
-                    continue;
-                }
-                let pose = match poses.get(&el.image_id) {
-                    Some(&p) => p,
-                    None => {
-                        let p = problem.add_pose(image.cam_from_world)?;
-                        if !free.contains(&el.image_id) {
-                            problem.set_pose_constant(p, true)?;
-                        }
-                        poses.insert(el.image_id, p);
-                        p
-                    }
-                };
-                let intr = match intrinsics.get(&camera.id) {
-                    Some(&i) => i,
-                    None => {
-                        let i = problem.add_intrinsics(camera.model, &camera.params)?;
-                        problem.set_intrinsics_free(i, refine)?;
-                        intrinsics.insert(camera.id, i);
-                        i
-                    }
-                };
-                problem.add_observation(pose, intr, ppid, p2d.xy)?;
-            }
-        }
-        if problem.num_observations() == 0 {
-            return Ok(None);
-        }
-        if let Some((a, b)) = self.gauge {
-            if let Some(&pa) = poses.get(&a) {
-                problem.set_pose_constant(pa, true)?;
-            }
-            if fix_scale
-                && free.contains(&b)
-                && let (Some(&pb), Some(image)) = (poses.get(&b), self.rec.image(b))
-            {
-                let t = image.cam_from_world.translation;
-                let axis = (0..3)
-                    .max_by(|&i, &j| t[i].abs().total_cmp(&t[j].abs()))
-                    .unwrap_or(0);
-                problem.set_translation_coordinate_constant(pb, axis, true)?;
-            }
-        }
         let loss = if self.opts.ba_loss_scale_px > 0.0 {
             Loss::Cauchy {
                 scale_px: self.opts.ba_loss_scale_px,
@@ -1124,58 +1062,20 @@ impl State<'_> {
         } else {
             Loss::Trivial
         };
-        let options = SolverOptions {
-            max_iterations,
-            function_tolerance,
-            loss,
-            ..SolverOptions::default()
+        let adjustment = Adjustment {
+            free,
+            points,
+            gauge: self.gauge,
+            fix_scale,
+            refine,
+            solver: SolverOptions {
+                max_iterations,
+                function_tolerance,
+                loss,
+                ..SolverOptions::default()
+            },
         };
-        let started = Instant::now();
-        let summary = solve(&mut problem, &options, |_| {})?;
-        debug!(
-            free = free.len(),
-            poses = poses.len(),
-            points = point_ids.len(),
-            observations = problem.num_observations(),
-            iterations = summary.num_iterations(),
-            seconds = started.elapsed().as_secs_f64(),
-            termination = %summary.termination,
-            "bundle adjustment"
-        );
-        if summary.usable {
-            for (&image, &p) in &poses {
-                if free.contains(&image)
-                    && let Some(pose) = problem.pose(p)
-                {
-                    self.rec.set_pose(image, pose);
-                }
-            }
-            if refine != IntrinsicsGroups::NONE {
-                for (&camera, &i) in &intrinsics {
-                    if let (Some((_, params)), Some(dst)) =
-                        (problem.intrinsics(i), self.rec.camera_params_mut(camera))
-                    {
-                        dst.copy_from_slice(params);
-                    }
-                }
-            }
-            for &(pid, ppid) in &point_ids {
-                if let (Some(xyz), Some((dst, _, _))) =
-                    (problem.point(ppid), self.rec.point3d_attrs_mut(pid))
-                {
-                    *dst = xyz;
-                }
-            }
-        } else {
-            warn!(termination = %summary.termination, "bundle adjustment not usable; kept the previous model");
-        }
-        Ok(Some(BaReport {
-            num_iterations: summary.num_iterations(),
-            initial_cost: summary.initial_cost,
-            final_cost: summary.final_cost,
-            termination: summary.termination.to_string(),
-            usable: summary.usable,
-        }))
+        adjust(&mut self.rec, &adjustment)
     }
 
     fn all_points(&self) -> Vec<Point3DId> {
