@@ -331,6 +331,111 @@ fn bundle_adjust_bal<'py>(
     summary_dict(py, &summary)
 }
 
+/// Global bundle adjustment of `rec` in place, as the mapper's global adjustment: every registered image's
+/// pose and every point seen by a registered image refined, the intrinsics groups `refine` of every camera
+/// they use refined (`IntrinsicsGroups::NONE` holds them), with `options` (see [`solver_options`] for the
+/// Python keywords). The gauge is held as the mapper holds it: the first registered image's pose (lowest
+/// id) is constant and, when `fix_scale`, the largest translation coordinate of the second. When the
+/// solver's result is usable the poses, intrinsics and points are written back and the points'
+/// reprojection errors recomputed; otherwise `rec` is left as it was. Returns the summary dict of
+/// `bundle_adjust_bal` (plus `num_images`, `num_points`), or raises `cairn.CairnError` with the solver's
+/// message for an invalid problem.
+///
+/// For the model classes (`Reconstruction.bundle_adjust`, in model.rs).
+#[allow(dead_code)]
+pub fn bundle_adjust_model<'py>(
+    py: Python<'py>,
+    rec: &mut cairn_scene::Reconstruction,
+    options: &SolverOptions,
+    refine: cairn_optim::IntrinsicsGroups,
+    fix_scale: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    use cairn_optim::{BundleProblem, IntrinsicsId, PointId, PoseId};
+    use std::collections::BTreeMap;
+
+    let outcome = py.detach(|| -> Result<_, cairn_optim::OptimError> {
+        let mut problem = BundleProblem::new();
+        let mut poses: BTreeMap<cairn_core::ImageId, PoseId> = BTreeMap::new();
+        let mut intrinsics: BTreeMap<cairn_core::CameraId, IntrinsicsId> = BTreeMap::new();
+        for image in rec.registered_images() {
+            let Some(camera) = rec.camera(image.camera_id()) else {
+                continue;
+            };
+            poses.insert(image.id(), problem.add_pose(image.cam_from_world)?);
+            if let std::collections::btree_map::Entry::Vacant(slot) = intrinsics.entry(camera.id) {
+                let i = problem.add_intrinsics(camera.model, &camera.params)?;
+                problem.set_intrinsics_free(i, refine)?;
+                slot.insert(i);
+            }
+        }
+        let mut points: Vec<(cairn_core::Point3DId, PointId)> = Vec::new();
+        for (pid, point) in rec.points3d() {
+            let observations: Vec<_> = point
+                .track()
+                .iter()
+                .filter_map(|el| {
+                    let pose = *poses.get(&el.image_id)?;
+                    let image = rec.image(el.image_id)?;
+                    let intr = *intrinsics.get(&image.camera_id())?;
+                    Some((pose, intr, image.point2d(el.point2d_idx)?.xy))
+                })
+                .collect();
+            if observations.is_empty() {
+                continue;
+            }
+            let ppid = problem.add_point(point.xyz)?;
+            for (pose, intr, xy) in observations {
+                problem.add_observation(pose, intr, ppid, xy)?;
+            }
+            points.push((pid, ppid));
+        }
+        // The gauge: the first pose held, and the scale by one coordinate of the second.
+        let mut ids = poses.iter();
+        if let Some((_, &first)) = ids.next() {
+            problem.set_pose_constant(first, true)?;
+        }
+        if fix_scale
+            && let Some((&second_id, &second)) = ids.next()
+            && let Some(image) = rec.image(second_id)
+        {
+            let t = image.cam_from_world.translation;
+            let axis = (0..3)
+                .max_by(|&i, &j| t[i].abs().total_cmp(&t[j].abs()))
+                .unwrap_or(0);
+            problem.set_translation_coordinate_constant(second, axis, true)?;
+        }
+        let summary = cairn_optim::solve(&mut problem, options, |_| {})?;
+        if summary.usable {
+            for (&image, &p) in &poses {
+                if let Some(pose) = problem.pose(p) {
+                    rec.set_pose(image, pose);
+                }
+            }
+            for (&camera, &i) in &intrinsics {
+                if let (Some((_, params)), Some(dst)) =
+                    (problem.intrinsics(i), rec.camera_params_mut(camera))
+                {
+                    dst.copy_from_slice(params);
+                }
+            }
+            for &(pid, ppid) in &points {
+                if let (Some(xyz), Some((dst, _, _))) =
+                    (problem.point(ppid), rec.point3d_attrs_mut(pid))
+                {
+                    *dst = xyz;
+                }
+            }
+            rec.update_reprojection_errors();
+        }
+        Ok((summary, poses.len(), points.len()))
+    });
+    let (summary, num_images, num_points) = outcome.py()?;
+    let d = summary_dict(py, &summary)?;
+    d.set_item("num_images", num_images)?;
+    d.set_item("num_points", num_points)?;
+    Ok(d)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBalProblem>()?;
     m.add_function(wrap_pyfunction!(read_bal, m)?)?;
