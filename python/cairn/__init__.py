@@ -18,12 +18,27 @@ from ._cairn import (  # noqa: F401
     ReconstructOptions,
     Rigid3,
     Rotation3,
+    BalProblem,
     __version__,
     bundle_adjust,
+    bundle_adjust_bal,
+    estimate_absolute_pose,
+    estimate_essential,
+    estimate_fundamental,
+    estimate_homography,
+    read_bal,
+    triangulate,
+    write_bal,
     extract_features,
     match_exhaustive,
     match_sequential,
     verify,
 )
+import collections.abc as _abc
+
+from . import _cairn, nerf  # noqa: F401
+
+# The model's id -> handle views behave as read-only mappings (isinstance, ``dict(m)``, ``m.items()``).
+_abc.Mapping.register(_cairn.ModelMap)
 from ._report import Report  # noqa: F401
 from .pipeline import CourseResult, DenseResult, ReconstructResult, course, dense, evaluate, reconstruct  # noqa: F401

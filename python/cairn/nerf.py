@@ -42,7 +42,7 @@ def train(
     progress: Optional[Progress] = None,
     resume: bool = False,
     **options: Any,
-) -> dict:
+) -> "_cairn.TrainReport":
     """Trains a radiance field on the dataset in ``data`` (Blender ``transforms_*.json``, LLFF
     ``poses_bounds.npy`` or a COLMAP model with images; the format is detected, or ``format=``) into the
     folder ``out``: ``config.json``, ``checkpoint.bin``, ``val/step_N.png``, ``progress.csv``.
@@ -112,7 +112,7 @@ def evaluate(
     cameras: Optional[PathLike] = None,
     progress: Optional[Progress] = None,
     **options: Any,
-) -> dict:
+) -> "_cairn.EvaluateReport":
     """Renders the held-out views of ``data`` (or the views of the transforms file ``cameras``) that have
     an image and scores them against it, as ``cairn nerf render`` does.
 

@@ -10,7 +10,7 @@
 //! cameras any of the forms [`camera_arg`] accepts, poses those of [`pose_arg`]. The helpers are
 //! `pub(crate)` so that the other modules read cameras and poses the same way.
 
-use cairn_core::rotation::{matrix_from_quat, quat_from_matrix, quat_from_wxyz, quat_to_wxyz};
+use cairn_core::rotation::{matrix_from_quat, quat_from_matrix, quat_to_wxyz};
 use cairn_core::{Camera, CameraId, CameraModel, Rigid3};
 use cairn_geometry::{
     AbsolutePoseEstimator, EssentialEstimator, Estimator, FundamentalEstimator, FundamentalMethod,
@@ -185,18 +185,7 @@ pub(crate) fn camera_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Camera>
     .py()
 }
 
-fn rotation_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<nalgebra::UnitQuaternion<f64>> {
-    let (shape, d) =
-        f64_array(obj, name, &[None]).or_else(|_| f64_array(obj, name, &[Some(3), Some(3)]))?;
-    match shape.as_slice() {
-        [4] => quat_from_wxyz([d[0], d[1], d[2], d[3]]).py(),
-        [3, 3] => Ok(quat_from_matrix(&Matrix3::from_row_slice(&d))),
-        _ => Err(value_error(
-            name,
-            format!("a rotation is a (4,) quaternion w, x, y, z or a (3, 3) matrix, got {shape:?}"),
-        )),
-    }
-}
+use crate::model::rotation_arg;
 
 /// A pose `b_from_a` from any of these forms:
 ///

@@ -34,6 +34,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPoint3D>()?;
     m.add_class::<PyReconstruction>()?;
     m.add_class::<ModelArray>()?;
+    m.add_class::<ModelMap>()?;
     m.add_function(wrap_pyfunction!(bundle_adjust, m)?)?;
     Ok(())
 }
@@ -239,11 +240,12 @@ pub struct PyRigid3 {
     pub inner: Rigid3,
 }
 
-fn rotation_arg(obj: &Bound<'_, PyAny>) -> PyResult<UnitQuaternion<f64>> {
+/// A rotation from a `Rotation3`, a (w, x, y, z) quaternion or a 3x3 rotation matrix.
+pub fn rotation_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<UnitQuaternion<f64>> {
     if let Ok(r) = obj.cast::<PyRotation3>() {
         return Ok(r.get().q);
     }
-    let array = f64_array(obj, "rotation")?;
+    let array = f64_array(obj, name)?;
     match array.shape() {
         [4] => {
             let v = array.readonly();
@@ -252,7 +254,7 @@ fn rotation_arg(obj: &Bound<'_, PyAny>) -> PyResult<UnitQuaternion<f64>> {
         }
         [3, 3] => Ok(PyRotation3::new(None, Some(obj))?.q),
         shape => Err(value_error(
-            "rotation",
+            name,
             format!(
                 "expected a Rotation3, a (w, x, y, z) quaternion or a 3x3 matrix, got shape {shape:?}"
             ),
@@ -269,7 +271,7 @@ impl PyRigid3 {
         translation: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let rotation = rotation
-            .map(rotation_arg)
+            .map(|r| rotation_arg(r, "rotation"))
             .transpose()?
             .unwrap_or_else(UnitQuaternion::identity);
         let translation = translation
@@ -303,7 +305,7 @@ impl PyRigid3 {
     }
     #[setter]
     fn set_rotation(&mut self, rotation: &Bound<'_, PyAny>) -> PyResult<()> {
-        self.inner.rotation = rotation_arg(rotation)?;
+        self.inner.rotation = rotation_arg(rotation, "rotation")?;
         Ok(())
     }
     #[getter]
@@ -394,36 +396,6 @@ impl PyCamera {
             source: CameraSource::Own(camera),
         }
     }
-}
-
-/// The camera of an argument: a `cairn.Camera`, or any object with `model`, `width`, `height` and
-/// `params` (a `pycolmap.Camera`).
-pub fn camera_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Camera> {
-    if let Ok(c) = obj.cast::<PyCamera>() {
-        return c.borrow().camera(obj.py());
-    }
-    let attr = |a: &str| {
-        obj.getattr(a)
-            .map_err(|_| value_error(name, format!("a camera needs a `{a}` attribute")))
-    };
-    let model = attr("model")?;
-    let model_name = match model.extract::<String>() {
-        Ok(s) => s,
-        // pycolmap's CameraModelId enum has a `name`.
-        Err(_) => model.getattr("name")?.extract::<String>()?,
-    };
-    let model = CameraModel::from_name(&model_name).map_err(|e| value_error(name, e))?;
-    let width: u64 = attr("width")?.extract()?;
-    let height: u64 = attr("height")?.extract()?;
-    let params = f64_array(&attr("params")?, name)?
-        .readonly()
-        .as_slice()?
-        .to_vec();
-    let id = obj
-        .getattr("camera_id")
-        .and_then(|v| v.extract::<u32>())
-        .unwrap_or(1);
-    Camera::new(CameraId(id), model, width, height, params).map_err(|e| value_error(name, e))
 }
 
 #[pymethods]
@@ -957,55 +929,22 @@ impl PyReconstruction {
             .py()
     }
 
-    /// `{camera_id: Camera}`, handles into this model.
+    /// The cameras by id: a live, read-only mapping of handles into this model.
     #[getter]
-    fn cameras<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
-        let py = slf.py();
-        let dict = PyDict::new(py);
-        let ids: Vec<CameraId> = slf.borrow().inner.cameras().map(|c| c.id).collect();
-        for id in ids {
-            let camera = PyCamera {
-                source: CameraSource::In(slf.clone().unbind(), id),
-            };
-            dict.set_item(id.0, camera)?;
-        }
-        Ok(dict)
+    fn cameras(slf: &Bound<'_, Self>) -> ModelMap {
+        ModelMap::new(slf, Part::Cameras)
     }
-    /// `{image_id: Image}`, handles into this model.
+    /// The images by id: a live, read-only mapping of handles into this model.
     #[getter]
-    fn images<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
-        let py = slf.py();
-        let dict = PyDict::new(py);
-        let ids: Vec<ImageId> = slf.borrow().inner.images().map(|i| i.id()).collect();
-        for id in ids {
-            dict.set_item(
-                id.0,
-                PyImage {
-                    owner: slf.clone().unbind(),
-                    id,
-                },
-            )?;
-        }
-        Ok(dict)
+    fn images(slf: &Bound<'_, Self>) -> ModelMap {
+        ModelMap::new(slf, Part::Images)
     }
-    /// `{point3D_id: Point3D}`, handles into this model. For many points the arrays (`points_xyz()`, ...)
-    /// are much faster.
+    /// The 3-D points by id: a live, read-only mapping of handles into this model. For many points the
+    /// arrays (`points_xyz()`, ...) are much faster.
     #[getter]
     #[allow(non_snake_case)]
-    fn points3D<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
-        let py = slf.py();
-        let dict = PyDict::new(py);
-        let ids: Vec<Point3DId> = slf.borrow().inner.points3d().map(|(id, _)| id).collect();
-        for id in ids {
-            dict.set_item(
-                id.0,
-                PyPoint3D {
-                    owner: slf.clone().unbind(),
-                    id,
-                },
-            )?;
-        }
-        Ok(dict)
+    fn points3D(slf: &Bound<'_, Self>) -> ModelMap {
+        ModelMap::new(slf, Part::Points)
     }
     /// The image called `name`, or None.
     fn find_image_with_name(slf: &Bound<'_, Self>, name: &str) -> Option<PyImage> {
@@ -1079,9 +1018,15 @@ impl PyReconstruction {
     // ---- building a model ----
 
     /// Adds a camera (its `camera_id` must be new).
-    fn add_camera(&mut self, py: Python<'_>, camera: &Bound<'_, PyAny>) -> PyResult<()> {
-        let _ = py;
-        let camera = camera_arg(camera, "camera")?;
+    fn add_camera(&mut self, camera: &Bound<'_, PyAny>) -> PyResult<()> {
+        let id = camera
+            .getattr("camera_id")
+            .and_then(|v| v.extract::<u32>())
+            .unwrap_or(1);
+        let camera = Camera {
+            id: CameraId(id),
+            ..crate::geometry::camera_arg(camera, "camera")?
+        };
         self.inner.add_camera(camera).py()
     }
     /// Adds an image with keypoints `points2D` ((N, 2) pixels) that observe no point yet, registered with
@@ -1472,4 +1417,157 @@ pub fn bundle_adjust<'py>(
         }
     }
     Ok(d)
+}
+
+// ---- the cameras, images and points as mappings ----
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Cameras,
+    Images,
+    Points,
+}
+
+/// `Reconstruction.cameras`, `.images` and `.points3D`: a mapping from id to handle that reads the model
+/// on each access (`m[id]`, `len(m)`, `id in m`, iteration over ids, `keys()`, `values()`, `items()`),
+/// so that one lookup costs one lookup, however many points the model has.
+#[pyclass(name = "ModelMap", module = "cairn")]
+pub struct ModelMap {
+    owner: Py<PyReconstruction>,
+    part: Part,
+}
+
+impl ModelMap {
+    fn new(owner: &Bound<'_, PyReconstruction>, part: Part) -> Self {
+        Self {
+            owner: owner.clone().unbind(),
+            part,
+        }
+    }
+
+    fn ids(&self, py: Python<'_>) -> Vec<u64> {
+        let rec = self.owner.borrow(py);
+        match self.part {
+            Part::Cameras => rec.inner.cameras().map(|c| u64::from(c.id.0)).collect(),
+            Part::Images => rec.inner.images().map(|i| u64::from(i.id().0)).collect(),
+            Part::Points => rec.inner.points3d().map(|(id, _)| id.0).collect(),
+        }
+    }
+
+    fn contains_id(&self, py: Python<'_>, id: u64) -> bool {
+        let rec = self.owner.borrow(py);
+        let small = u32::try_from(id).ok();
+        match self.part {
+            Part::Cameras => small.is_some_and(|i| rec.inner.camera(CameraId(i)).is_some()),
+            Part::Images => small.is_some_and(|i| rec.inner.image(ImageId(i)).is_some()),
+            Part::Points => rec.inner.point3d(Point3DId(id)).is_some(),
+        }
+    }
+
+    /// The handle of `id` (which must exist).
+    fn handle<'py>(&self, py: Python<'py>, id: u64) -> PyResult<Bound<'py, PyAny>> {
+        let owner = self.owner.clone_ref(py);
+        Ok(match self.part {
+            Part::Cameras => Bound::new(
+                py,
+                PyCamera {
+                    source: CameraSource::In(owner, CameraId(id as u32)),
+                },
+            )?
+            .into_any(),
+            Part::Images => Bound::new(
+                py,
+                PyImage {
+                    owner,
+                    id: ImageId(id as u32),
+                },
+            )?
+            .into_any(),
+            Part::Points => Bound::new(
+                py,
+                PyPoint3D {
+                    owner,
+                    id: Point3DId(id),
+                },
+            )?
+            .into_any(),
+        })
+    }
+
+    fn what(&self) -> &'static str {
+        match self.part {
+            Part::Cameras => "camera",
+            Part::Images => "image",
+            Part::Points => "point",
+        }
+    }
+}
+
+#[pymethods]
+impl ModelMap {
+    fn __len__(&self, py: Python<'_>) -> usize {
+        let rec = self.owner.borrow(py);
+        match self.part {
+            Part::Cameras => rec.inner.num_cameras(),
+            Part::Images => rec.inner.num_images(),
+            Part::Points => rec.inner.num_points3d(),
+        }
+    }
+    fn __contains__(&self, py: Python<'_>, id: &Bound<'_, PyAny>) -> bool {
+        id.extract::<u64>().is_ok_and(|id| self.contains_id(py, id))
+    }
+    fn __getitem__<'py>(
+        &self,
+        py: Python<'py>,
+        id: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let key = id
+            .extract::<u64>()
+            .ok()
+            .filter(|&k| self.contains_id(py, k))
+            .ok_or_else(|| {
+                PyKeyError::new_err(format!("no {} {} in the model", self.what(), id))
+            })?;
+        self.handle(py, key)
+    }
+    /// The handle of `id`, or `default`.
+    #[pyo3(signature = (id, default=None))]
+    fn get<'py>(
+        &self,
+        py: Python<'py>,
+        id: &Bound<'py, PyAny>,
+        default: Option<Bound<'py, PyAny>>,
+    ) -> PyResult<Option<Bound<'py, PyAny>>> {
+        match id.extract::<u64>() {
+            Ok(k) if self.contains_id(py, k) => Ok(Some(self.handle(py, k)?)),
+            _ => Ok(default),
+        }
+    }
+    fn __iter__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        PyList::new(py, self.ids(py))?
+            .try_iter()
+            .map(|i| i.into_any())
+    }
+    fn keys(&self, py: Python<'_>) -> Vec<u64> {
+        self.ids(py)
+    }
+    fn values<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyAny>>> {
+        self.ids(py)
+            .into_iter()
+            .map(|k| self.handle(py, k))
+            .collect()
+    }
+    fn items<'py>(&self, py: Python<'py>) -> PyResult<Vec<(u64, Bound<'py, PyAny>)>> {
+        self.ids(py)
+            .into_iter()
+            .map(|k| Ok((k, self.handle(py, k)?)))
+            .collect()
+    }
+    fn __repr__(&self, py: Python<'_>) -> String {
+        format!(
+            "<{} {}s of a Reconstruction>",
+            self.__len__(py),
+            self.what()
+        )
+    }
 }

@@ -256,3 +256,26 @@ def test_bundle_adjust_brings_a_disturbed_model_back(temple_model):
     assert rec.compute_mean_reprojection_error() < 1.1 * truth_error
     with pytest.raises(ValueError, match="loss"):
         cairn.bundle_adjust(rec, loss="l3")
+
+
+def test_the_model_maps_are_live_mappings(temple_model):
+    import collections.abc
+    import time
+
+    rec = cairn.Reconstruction(temple_model)
+    points = rec.points3D
+    assert isinstance(points, collections.abc.Mapping)
+    assert len(points) == 7597 and len(rec.images) == 47 and list(rec.cameras) == [1]
+    ids = rec.point_ids()
+    assert int(ids[0]) in points and -5 not in points and 10**12 not in points
+    with pytest.raises(KeyError):
+        rec.images[999]
+    assert rec.images.get(999) is None
+    # One lookup costs one lookup, not a pass over the model.
+    start = time.perf_counter()
+    for i in ids[:2000]:
+        points[int(i)].track_length
+    assert time.perf_counter() - start < 1.0
+    rec.delete_point3D(int(ids[0]))
+    assert len(points) == 7596 and int(ids[0]) not in points
+    assert {k for k, _ in rec.images.items()} == set(rec.reg_image_ids())

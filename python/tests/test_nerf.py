@@ -135,4 +135,4 @@ def test_bad_arguments():
         nerf.train("/nonexistent", "/tmp/unused", time_budget_min=-1.0)
     with pytest.raises(FileNotFoundError):
         nerf.render("/nonexistent/checkpoint.bin", (np.eye(3), np.eye(3, 4)))
-    assert callable(cairn.nerf_train) and "cairn nerf train" in cairn.nerf_train.__doc__
+    assert callable(cairn._cairn.nerf_train) and "cairn nerf train" in cairn._cairn.nerf_train.__doc__
