@@ -58,6 +58,24 @@ fn apply_kwargs(
     Ok(())
 }
 
+/// An options object's fields as a dict.
+fn fields_dict<'py>(obj: &Bound<'py, PyAny>, fields: &[&str]) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(obj.py());
+    for f in fields {
+        d.set_item(f, obj.getattr(*f)?)?;
+    }
+    Ok(d)
+}
+
+/// `Name(field=value, ...)`.
+fn fields_repr(obj: &Bound<'_, PyAny>, name: &str, fields: &[&str]) -> PyResult<String> {
+    let parts = fields
+        .iter()
+        .map(|f| Ok(format!("{f}={}", obj.getattr(*f)?.repr()?)))
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok(format!("{name}({})", parts.join(", ")))
+}
+
 fn json_of(value: &impl serde::Serialize) -> PyResult<String> {
     serde_json::to_string(value).map_err(|e| value_error("report", e))
 }
@@ -207,18 +225,10 @@ impl PyReconstructOptions {
     }
     /// The options as a dict.
     fn to_dict<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(slf.py());
-        for f in RECONSTRUCT_FIELDS {
-            d.set_item(f, slf.getattr(*f)?)?;
-        }
-        Ok(d)
+        fields_dict(slf.as_any(), RECONSTRUCT_FIELDS)
     }
     fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
-        let parts = RECONSTRUCT_FIELDS
-            .iter()
-            .map(|f| Ok(format!("{f}={}", slf.getattr(*f)?.repr()?)))
-            .collect::<PyResult<Vec<_>>>()?;
-        Ok(format!("ReconstructOptions({})", parts.join(", ")))
+        fields_repr(slf.as_any(), "ReconstructOptions", RECONSTRUCT_FIELDS)
     }
 }
 
@@ -285,18 +295,10 @@ impl PyDenseOptions {
         self.to_rust().map(|_| ())
     }
     fn to_dict<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(slf.py());
-        for f in DENSE_FIELDS {
-            d.set_item(f, slf.getattr(*f)?)?;
-        }
-        Ok(d)
+        fields_dict(slf.as_any(), DENSE_FIELDS)
     }
     fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
-        let parts = DENSE_FIELDS
-            .iter()
-            .map(|f| Ok(format!("{f}={}", slf.getattr(*f)?.repr()?)))
-            .collect::<PyResult<Vec<_>>>()?;
-        Ok(format!("DenseOptions({})", parts.join(", ")))
+        fields_repr(slf.as_any(), "DenseOptions", DENSE_FIELDS)
     }
 }
 
