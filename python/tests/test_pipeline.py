@@ -159,3 +159,26 @@ def test_dense_on_the_course_workspace(unity_hall, tmp_path):
     pad = 0.1 * (hi - lo)
     inside = np.all((result.points > lo - pad) & (result.points < hi + pad), axis=1)
     assert inside.mean() > 0.8
+
+
+def test_native_work_releases_the_gil(temple_images, tmp_path):
+    # While a stage runs in one thread, Python code keeps running in another.
+    done = threading.Event()
+    result = {}
+
+    def work():
+        result["report"] = cairn.extract_features(temple_images, tmp_path / "database.db")
+        done.set()
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    ticks = 0
+    start = time.perf_counter()
+    while not done.is_set():
+        ticks += 1
+        time.sleep(0.001)
+    elapsed = time.perf_counter() - start
+    worker.join()
+    assert result["report"]["images"] == 47
+    # About one tick per millisecond of the stage when the GIL is free (sleep's overhead aside).
+    assert ticks > 0.3 * elapsed * 1000, (ticks, elapsed)
