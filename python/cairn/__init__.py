@@ -11,6 +11,7 @@ the message the command prints: ``ValueError`` for a bad option (naming it), ``F
 from ._cairn import (  # noqa: F401
     CairnError,
     Camera,
+    Database,
     DenseOptions,
     Image,
     Point3D,

@@ -83,6 +83,33 @@ def test_database_stages_one_by_one(unity_hall, tmp_path):
         assert con.execute("select count(*) from cameras").fetchone()[0] == 1
         assert con.execute("select count(*) from images").fetchone()[0] == 5
         assert con.execute("select count(*) from two_view_geometries").fetchone()[0] == 10
+    # Read back through cairn.Database.
+    database = cairn.Database(db)
+    images = database.images()
+    assert [name for _, name, _ in images] == [f"{k}.png" for k in range(1, 6)]
+    (camera_id, camera), = database.cameras()
+    assert camera.model == "PINHOLE" and camera.width == 800
+    first, second = images[0][0], images[1][0]
+    keypoints = database.read_keypoints(first)
+    assert keypoints.shape[1] == 6 and keypoints.shape[0] > 500
+    assert (keypoints[:, 0] >= 0).all() and (keypoints[:, 0] <= camera.width).all()
+    descriptors = database.read_descriptors(first)
+    assert descriptors.shape == (keypoints.shape[0], 128) and descriptors.dtype == np.uint8
+    assert len(database.match_pairs()) == 10
+    geometry = database.read_two_view_geometry(first, second)
+    assert geometry["config"] == "calibrated"
+    inliers = geometry["inlier_matches"]
+    x1 = np.c_[keypoints[inliers[:, 0], :2], np.ones(len(inliers))]
+    x2 = np.c_[database.read_keypoints(second)[inliers[:, 1], :2], np.ones(len(inliers))]
+    # The stored E, with K, explains the inliers: the median distance to the epipolar line is under 1 px.
+    k = camera.calibration_matrix()
+    f = np.linalg.inv(k).T @ geometry["E"] @ np.linalg.inv(k)
+    lines = x1 @ f.T
+    distance = np.abs(np.sum(lines * x2, axis=1)) / np.linalg.norm(lines[:, :2], axis=1)
+    assert np.median(distance) < 1.0
+    assert database.read_two_view_geometry(first, 999) is None
+    with pytest.raises(FileNotFoundError):
+        cairn.Database(tmp_path / "nope.db")
 
 
 def test_bad_options_and_inputs_raise_with_the_reason(tmp_path):
