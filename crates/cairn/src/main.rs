@@ -73,6 +73,7 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.quiet);
+    progress::stop_on_ctrl_c();
     let quiet = cli.quiet;
     let result: Result<()> = match cli.command {
         Command::Ba(args) => ba::run(args, quiet),
@@ -91,7 +92,12 @@ fn main() {
     };
     if let Err(err) = result {
         eprintln!("error: {}", cairn_core::error_message(err.as_ref()));
-        std::process::exit(1);
+        // 130: stopped by Ctrl-C (128 + SIGINT), as shells report it.
+        std::process::exit(if progress::stop_was_requested() {
+            130
+        } else {
+            1
+        });
     }
 }
 

@@ -343,6 +343,12 @@ fn train(a: TrainArgs, bars: &Bars) -> Result<()> {
     if cairn_pipeline::refresh_report(&a.out).is_some() {
         crate::report::print_path(&a.out);
     }
+    if report.interrupted {
+        anyhow::bail!(
+            "interrupted at step {}: the checkpoint is written; run again with --resume to go on",
+            report.step
+        );
+    }
     Ok(())
 }
 

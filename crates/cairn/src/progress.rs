@@ -2,11 +2,36 @@
 //! its rate and ETA on a terminal (indicatif draws nothing when stderr is not one), and nothing with `-q`.
 
 use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::Duration;
 
 use cairn_core::{Progress, Stage};
 use indicatif::{ProgressBar, ProgressStyle};
+
+/// Set by the first Ctrl-C: the running stage stops at its next consistent point.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// The first Ctrl-C asks the running stage to stop where what it wrote is consistent
+/// ([`Progress::stop_requested`]: a database keeps its finished batches, dense keeps its finished maps,
+/// training writes its checkpoint); a second one ends the process at once. Exit status 130 either way.
+pub fn stop_on_ctrl_c() {
+    // Should the handler not install, Ctrl-C ends the process at once, as without it.
+    let _ = ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        let _ = writeln!(
+            LogWriter,
+            "\nstopping at the next consistent point (Ctrl-C again to quit at once)"
+        );
+    });
+}
+
+/// Whether Ctrl-C asked the work to stop.
+pub fn stop_was_requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
 
 /// The bar on screen, if any: log lines are printed above it instead of through it.
 fn current() -> &'static Mutex<Option<ProgressBar>> {
@@ -106,5 +131,9 @@ impl Progress for Bars {
         {
             bar.finish_and_clear();
         }
+    }
+
+    fn stop_requested(&self) -> bool {
+        stop_was_requested()
     }
 }
