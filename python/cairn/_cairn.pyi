@@ -181,7 +181,7 @@ class Database:
 class ReconstructOptions:
     """Options of ``reconstruct`` (defaults: ``cairn reconstruct``'s); keyword arguments set fields."""
 
-    camera_model: str
+    camera_model: Optional[str]
     camera_params: Optional[list[float]]
     single_camera: bool
     matcher: str

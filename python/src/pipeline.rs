@@ -87,8 +87,8 @@ fn json_of(value: &impl serde::Serialize) -> PyResult<String> {
 #[pyclass(name = "ReconstructOptions", module = "cairn", get_all, set_all)]
 #[derive(Clone)]
 pub struct PyReconstructOptions {
-    /// The camera model, by COLMAP name.
-    camera_model: String,
+    /// The camera model, by COLMAP name (None: SIMPLE_RADIAL); needed with `camera_params`.
+    camera_model: Option<String>,
     /// Known intrinsics in the model's parameter order, held fixed; None starts from a prior (EXIF or
     /// 1.2 · the larger side) and refines it.
     camera_params: Option<Vec<f64>>,
@@ -133,7 +133,7 @@ impl Default for PyReconstructOptions {
     fn default() -> Self {
         let d = ReconstructOptions::default();
         Self {
-            camera_model: d.cameras.model.name().to_string(),
+            camera_model: None,
             camera_params: d.cameras.params,
             single_camera: d.cameras.single_camera,
             matcher: "exhaustive".into(),
@@ -153,8 +153,13 @@ impl PyReconstructOptions {
     /// The library's options, validated.
     pub fn to_rust(&self) -> PyResult<ReconstructOptions> {
         let defaults = ReconstructOptions::default();
-        let model = CameraModel::from_name(&self.camera_model)
-            .map_err(|e| value_error("camera_model", e))?;
+        let model = self
+            .camera_model
+            .as_deref()
+            .map(|m| CameraModel::from_name(m).map_err(|e| value_error("camera_model", e)))
+            .transpose()?;
+        let cameras = CameraOptions::given(model, self.camera_params.clone(), self.single_camera)
+            .map_err(option_error)?;
         let pairs = match self.matcher.as_str() {
             "exhaustive" => PairSelection::Exhaustive,
             "sequential" if self.overlap == 0 => {
@@ -177,11 +182,7 @@ impl PyReconstructOptions {
             ));
         }
         let options = ReconstructOptions {
-            cameras: CameraOptions {
-                model,
-                params: self.camera_params.clone(),
-                single_camera: self.single_camera,
-            },
+            cameras,
             sift: cairn_features::SiftOptions {
                 max_image_size: self.max_image_size,
                 max_num_features: self.max_num_features,

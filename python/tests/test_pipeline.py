@@ -115,6 +115,11 @@ def test_database_stages_one_by_one(unity_hall, tmp_path):
 def test_bad_options_and_inputs_raise_with_the_reason(tmp_path):
     with pytest.raises(ValueError, match="camera_params"):
         cairn.ReconstructOptions(camera_model="PINHOLE", camera_params=[1.0, 2.0])
+    with pytest.raises(ValueError, match="camera model named"):
+        # Four numbers would be read as SIMPLE_RADIAL's f, cx, cy, k without the model named.
+        cairn.ReconstructOptions(camera_params=[531.0, 531.0, 407.0, 313.0])
+    with pytest.raises(ValueError, match="focal length and must be positive"):
+        cairn.ReconstructOptions(camera_model="PINHOLE", camera_params=[-531.0, 531.0, 407.0, 313.0])
     with pytest.raises(ValueError, match="matcher"):
         cairn.ReconstructOptions(matcher="vocab")
     with pytest.raises(ValueError, match="threads"):

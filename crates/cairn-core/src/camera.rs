@@ -207,8 +207,9 @@ impl CameraModel {
         params
     }
 
-    /// Checks the number of parameters ([`CoreError::WrongParamCount`]) and that each is finite
-    /// ([`CoreError::NonFiniteParam`], for the first that is not). Signs and magnitudes are not checked.
+    /// Checks the number of parameters ([`CoreError::WrongParamCount`]), that each is finite
+    /// ([`CoreError::NonFiniteParam`], for the first that is not) and that the focal lengths are positive
+    /// ([`CoreError::NonPositiveFocal`]). Other signs and magnitudes are not checked.
     pub fn validate_params(self, params: &[f64]) -> Result<(), CoreError> {
         if params.len() != self.num_params() {
             return Err(CoreError::WrongParamCount {
@@ -218,8 +219,15 @@ impl CameraModel {
                 got: params.len(),
             });
         }
-        match params.iter().position(|p| !p.is_finite()) {
-            Some(index) => Err(CoreError::NonFiniteParam {
+        if let Some(index) = params.iter().position(|p| !p.is_finite()) {
+            return Err(CoreError::NonFiniteParam {
+                index,
+                name: self.param_name(index),
+                value: params[index],
+            });
+        }
+        match self.focal_idxs().iter().find(|&&i| params[i] <= 0.0) {
+            Some(&index) => Err(CoreError::NonPositiveFocal {
                 index,
                 name: self.param_name(index),
                 value: params[index],

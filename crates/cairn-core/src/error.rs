@@ -22,6 +22,14 @@ pub enum CoreError {
         name: &'static str,
         value: f64,
     },
+    #[error(
+        "camera parameter {index} ({name}) is a focal length and must be positive, got {value}"
+    )]
+    NonPositiveFocal {
+        index: usize,
+        name: &'static str,
+        value: f64,
+    },
     #[error("camera size {width}x{height} is not positive")]
     BadImageSize { width: u64, height: u64 },
     #[error("quaternion (w, x, y, z) = {0:?} is not finite or has zero norm")]

@@ -243,7 +243,13 @@ pub fn orbit_cameras(
     circle: &Circle,
     options: &OrbitOptions,
 ) -> Result<(Camera, Vec<Rigid3>), NerfError> {
-    let s = options.size_px.max(1) as f64;
+    if options.frames == 0 {
+        return Err(NerfError::config("frames", "must be at least 1"));
+    }
+    if options.size_px == 0 {
+        return Err(NerfError::config("size_px", "must be at least 1"));
+    }
+    let s = options.size_px as f64;
     let fov = options.fov_deg.unwrap_or(circle.fov_deg);
     let f = 0.5 * s / (0.5 * fov.to_radians()).tan();
     let camera = Camera::new(

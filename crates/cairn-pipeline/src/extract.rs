@@ -40,6 +40,30 @@ impl Default for CameraOptions {
 }
 
 impl CameraOptions {
+    /// The options a user asked for: `model` (default SIMPLE_RADIAL) and known `params`, which need their
+    /// model named, since their order depends on it (four numbers read as PINHOLE's fx, fy, cx, cy would
+    /// be SIMPLE_RADIAL's f, cx, cy, k).
+    pub fn given(
+        model: Option<CameraModel>,
+        params: Option<Vec<f64>>,
+        single_camera: bool,
+    ) -> Result<Self, PipelineError> {
+        if params.is_some() && model.is_none() {
+            return Err(PipelineError::InvalidOption {
+                name: "camera_params",
+                reason: "needs the camera model named (camera_model): the parameters' order depends on it"
+                    .into(),
+            });
+        }
+        let options = Self {
+            model: model.unwrap_or(Self::default().model),
+            params,
+            single_camera,
+        };
+        options.validate()?;
+        Ok(options)
+    }
+
     /// Given parameters must fit the model (count and values).
     pub fn validate(&self) -> Result<(), PipelineError> {
         if let Some(p) = &self.params {

@@ -35,12 +35,12 @@ pub struct FeaturesArgs {
     /// database is refused and left untouched.
     #[arg(long)]
     pub database: PathBuf,
-    /// The camera model (COLMAP's names).
-    #[arg(long, default_value = "SIMPLE_RADIAL")]
-    pub camera_model: CameraModel,
+    /// The camera model (COLMAP's names; default SIMPLE_RADIAL). Needed with --camera-params.
+    #[arg(long)]
+    pub camera_model: Option<CameraModel>,
     /// Known intrinsics in the model's parameter order (e.g. fx,fy,cx,cy for PINHOLE). Without them the
     /// focal length comes from EXIF when the file has it, else from a prior of 1.2 · max(width, height).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub camera_params: Option<Vec<f64>>,
     /// One camera for every image (all images the same size).
     #[arg(long)]
@@ -103,17 +103,19 @@ fn features(args: FeaturesArgs, quiet: bool) -> Result<()> {
     if !args.images.is_dir() {
         bail!("{}: not a folder of images", args.images.display());
     }
-    let mut db = Database::open(&args.database)?;
+    // Options first: a bad one must not leave a new, empty database behind.
+    let cams = CameraOptions::given(
+        args.camera_model,
+        args.camera_params.clone(),
+        args.single_camera,
+    )?;
     let sift = SiftOptions {
         max_image_size: args.max_image_size,
         max_num_features: args.max_num_features,
         ..SiftOptions::default()
     };
-    let cams = CameraOptions {
-        model: args.camera_model,
-        params: args.camera_params.clone(),
-        single_camera: args.single_camera,
-    };
+    sift.validate()?;
+    let mut db = Database::open(&args.database)?;
     let r = extract_folder(&args.images, &mut db, &sift, &cams, &Bars::new(quiet))?;
     for p in &r.skipped_non_images {
         eprintln!("skipped {}: not an image file", p.display());

@@ -27,12 +27,12 @@ pub struct ReconstructArgs {
     /// `images` (a link to the photos), `report/summary.json`.
     #[arg(long)]
     pub out: PathBuf,
-    /// The camera model (COLMAP's names).
-    #[arg(long, default_value = "SIMPLE_RADIAL")]
-    pub camera_model: CameraModel,
+    /// The camera model (COLMAP's names; default SIMPLE_RADIAL). Needed with --camera-params.
+    #[arg(long)]
+    pub camera_model: Option<CameraModel>,
     /// Known intrinsics in the model's parameter order (e.g. fx,fy,cx,cy for PINHOLE), held fixed. Without
     /// them, focal length and distortion start from a prior and are refined.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub camera_params: Option<Vec<f64>>,
     /// One camera for every image (all images the same size).
     #[arg(long)]
@@ -82,14 +82,14 @@ pub struct ReconstructArgs {
 }
 
 impl ReconstructArgs {
-    pub fn options(&self) -> ReconstructOptions {
+    pub fn options(&self) -> Result<ReconstructOptions, cairn_pipeline::PipelineError> {
         let defaults = ReconstructOptions::default();
-        ReconstructOptions {
-            cameras: CameraOptions {
-                model: self.camera_model,
-                params: self.camera_params.clone(),
-                single_camera: self.single_camera,
-            },
+        Ok(ReconstructOptions {
+            cameras: CameraOptions::given(
+                self.camera_model,
+                self.camera_params.clone(),
+                self.single_camera,
+            )?,
             sift: cairn_features::SiftOptions {
                 max_image_size: self.max_image_size,
                 max_num_features: self.max_num_features,
@@ -107,13 +107,14 @@ impl ReconstructArgs {
             threads: self.threads,
             seed: self.seed,
             ..defaults
-        }
+        })
     }
 }
 
 pub fn run(args: ReconstructArgs, quiet: bool) -> Result<()> {
     let workspace = Workspace::at(&args.out);
-    let out = reconstruct(&args.images, &workspace, &args.options(), &Bars::new(quiet))?;
+    let options = args.options()?;
+    let out = reconstruct(&args.images, &workspace, &options, &Bars::new(quiet))?;
     print!("{}", out.report);
     if out.models.is_empty() {
         bail!(

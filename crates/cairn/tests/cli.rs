@@ -268,3 +268,49 @@ fn bad_input_fails_with_a_message_and_writes_nothing() {
         stderr(&o)
     );
 }
+
+/// Options that would be read wrongly are refused before anything is written: parameters without the model
+/// they belong to (four numbers read as SIMPLE_RADIAL's f, cx, cy, k), a negative focal length, an orbit of
+/// zero frames.
+#[test]
+fn ambiguous_or_impossible_options_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let photos = tmp.path().join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    let out = tmp.path().join("out");
+    let o = cairn(&[
+        &"reconstruct",
+        &"--images",
+        &photos,
+        &"--out",
+        &out,
+        &"--camera-params",
+        &"531,531,407,313",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("needs the camera model named"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists(), "nothing is written");
+    let db = tmp.path().join("database.db");
+    let o = cairn(&[
+        &"features",
+        &"--images",
+        &photos,
+        &"--database",
+        &db,
+        &"--camera-model",
+        &"PINHOLE",
+        &"--camera-params",
+        &"-531,531,407,313",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("focal length and must be positive"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!db.exists(), "nothing is written");
+}

@@ -141,6 +141,13 @@ fn train_resume_render_and_orbit_the_vanilla_field() {
     assert!(!o.status.success());
     assert!(text(&o).contains("pass --cameras"), "{}", text(&o));
 
+    // Zero frames would make a GIF that no reader opens: refused, nothing written.
+    let empty = tmp.path().join("empty.gif");
+    let o = orbit(&out, &empty, "0", "16", &[]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("frames"), "{}", text(&o));
+    assert!(!empty.exists());
+
     let gif = tmp.path().join("orbit.gif");
     let o = orbit(&out, &gif, "2", "16", &[]);
     assert!(o.status.success(), "{}", text(&o));
