@@ -2,8 +2,8 @@
 //!
 //! A library stage calls [`Progress::begin`] when it starts, [`Progress::advance_to`] as units of work
 //! finish (from any thread), [`Progress::note`] for a status line worth showing (a NeRF step's PSNR), and
-//! [`Progress::end`] when it is done; stages ask [`Progress::stop_requested`] between units of work. The binary draws a bar per stage; tests and the Python package pass
-//! [`NoProgress`]. Reporting never changes what is computed.
+//! [`Progress::end`] when it is done, and ask [`Progress::stop_requested`] between units of work. The
+//! binary draws a bar per stage; tests pass [`NoProgress`]. Reporting never changes what is computed.
 
 use std::fmt;
 
@@ -88,7 +88,7 @@ pub trait Progress: Sync {
     }
     /// The current stage is finished.
     fn end(&self) {}
-    /// Whether the caller asks the work to stop (Ctrl-C in the Python package). Stages ask between units
+    /// Whether the caller asks the work to stop (Ctrl-C in the binary or the Python package). Stages ask between units
     /// of work and stop where what is written is consistent: a database keeps every finished batch, a
     /// training run writes its checkpoint. The pipeline's stages then return an `Interrupted` error.
     fn stop_requested(&self) -> bool {
