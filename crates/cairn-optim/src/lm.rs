@@ -270,6 +270,16 @@ fn solve_in_pool(
     summary.initial_cost = cost;
     summary.final_cost = cost;
     summary.num_invalid_observations = invalid;
+    if invalid == st.num_obs {
+        return finish(
+            summary,
+            Termination::NoValidResiduals,
+            format!(
+                "every one of the {invalid} observations has its point at or behind its camera: nothing to fit"
+            ),
+            times,
+        );
+    }
     if !cost.is_finite() {
         return finish(
             summary,

@@ -21,6 +21,8 @@ pub enum Termination {
     NothingToOptimize,
     /// The cost at the start is not finite, or the linear algebra broke down without recovery.
     NumericalFailure,
+    /// Every observation's point is at or behind its camera at the start: no residual to fit.
+    NoValidResiduals,
 }
 
 impl Termination {
@@ -47,6 +49,7 @@ impl fmt::Display for Termination {
             Termination::MaxIterations => "maximum number of iterations",
             Termination::NothingToOptimize => "nothing to optimise",
             Termination::NumericalFailure => "numerical failure",
+            Termination::NoValidResiduals => "no valid residuals",
         })
     }
 }

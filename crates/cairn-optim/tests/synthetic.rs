@@ -337,3 +337,37 @@ fn bad_options_and_ids_are_errors() {
     };
     assert!(solve(&mut problem, &bad, |_| {}).is_err());
 }
+
+#[test]
+fn every_point_behind_its_camera_is_not_a_solution() {
+    // Two cameras at the origin's neighbourhood looking down +z, and points at z < 0: no residual exists,
+    // so there is nothing to fit (not a cost of 0 reported as converged).
+    let mut problem = BundleProblem::new();
+    let intr = problem
+        .add_intrinsics(CameraModel::Pinhole, &[500.0, 500.0, 320.0, 240.0])
+        .unwrap();
+    let poses = [
+        problem.add_pose(cairn_core::Rigid3::identity()).unwrap(),
+        problem
+            .add_pose(cairn_core::Rigid3::new(
+                nalgebra::UnitQuaternion::identity(),
+                nalgebra::Vector3::new(-1.0, 0.0, 0.0),
+            ))
+            .unwrap(),
+    ];
+    for k in 0..5 {
+        let point = problem
+            .add_point(nalgebra::Vector3::new(k as f64 * 0.1, 0.0, -4.0))
+            .unwrap();
+        for &pose in &poses {
+            problem
+                .add_observation(pose, intr, point, nalgebra::Vector2::new(300.0, 240.0))
+                .unwrap();
+        }
+    }
+    let s = solve(&mut problem, &SolverOptions::default(), |_| {}).unwrap();
+    assert_eq!(s.termination, Termination::NoValidResiduals);
+    assert!(!s.usable && s.iterations.is_empty());
+    assert_eq!(s.num_invalid_observations, 10);
+    assert!(s.message.contains("behind its camera"), "{}", s.message);
+}

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use cairn_io::bal::{read_bal, write_bal};
-use cairn_optim::{IterationSummary, LinearSolverType, Loss, SolverOptions};
+use cairn_optim::{IterationSummary, LinearSolverType, Loss, SolverOptions, Termination};
 use cairn_pipeline::bal::adjust_bal;
 use clap::Args;
 
@@ -58,6 +58,10 @@ pub fn run(args: BaArgs, quiet: bool) -> Result<()> {
             println!("{it}");
         }
     })?;
+    if summary.termination == Termination::NoValidResiduals {
+        // Not a solution: say why instead of reporting a cost of 0 as success.
+        anyhow::bail!("{}: {}", args.file.display(), summary.message);
+    }
     if let Some(out) = &args.out {
         write_bal(out, &bal).with_context(|| format!("writing {}", out.display()))?;
     }
