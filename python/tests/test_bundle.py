@@ -6,31 +6,15 @@ The data live in ../shared/data (CAIRN_DATA overrides it); without them the test
 CAIRN_REQUIRE_DATA=1, where a missing dataset fails.
 """
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import cairn
+from conftest import dataset
 
 LADYBUG = "problem-49-7776-pre.txt"
 CERES_FINAL_COST = 1.334432e4
-
-
-def dataset(relative):
-    root = os.environ.get("CAIRN_DATA")
-    repo = Path(__file__).resolve().parents[2]
-    root = Path(root) if root else repo.parent / "shared" / "data"
-    if not root.is_absolute():
-        root = repo / root
-    path = root / relative
-    if not path.exists():
-        if os.environ.get("CAIRN_REQUIRE_DATA", "").lower() in ("1", "true"):
-            pytest.fail(f"dataset {path} is missing and CAIRN_REQUIRE_DATA is set")
-        pytest.skip(f"dataset {path} is missing (set CAIRN_DATA)")
-    return path
-
 
 def test_bundle_adjust_ladybug_reaches_ceres_cost():
     problem = cairn.read_bal(dataset(f"bal/{LADYBUG}"))
@@ -102,7 +86,6 @@ def test_errors():
 
 def test_small_problem_with_a_robust_loss_and_each_solver():
     base = cairn.read_bal(dataset("bal/dubrovnik-3-7-pre.txt"))
-    finals = []
     for solver in ["dense", "sparse", "iterative"]:
         p = base.copy()
         s = cairn.bundle_adjust_bal(p, linear_solver=solver, loss="huber:1.0")

@@ -345,7 +345,6 @@ def test_triangulate_many_views_and_normalised_coordinates():
     np.testing.assert_allclose(r["points3D"], X, atol=1e-8)
     assert r["valid"].all()
     # A point behind the cameras is not valid.
-    behind = np.array([[0.0, 0.0, 0.0]])
     cams = [np.column_stack([np.eye(3), [0, 0, -1.0]]), np.column_stack([np.eye(3), [-1.0, 0, -1.0]])]
     obs = [np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]])]
     assert not cairn.triangulate(cams, obs)["valid"][0]

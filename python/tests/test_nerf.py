@@ -7,32 +7,17 @@ Measured (2 cores, seed 0, 8192 samples per step): validation PSNR 9.8 dB at ste
 """
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import cairn
+from conftest import dataset
 from cairn import nerf
 
 # The 100 x 100 training views: a short run shows the field learning in seconds.
 FAST = dict(downscale=8, samples_per_step=8192, ckpt_every=1000, seed=0, threads=2)
-
-
-def dataset(relative):
-    root = os.environ.get("CAIRN_DATA")
-    repo = Path(__file__).resolve().parents[2]
-    root = Path(root) if root else repo.parent / "shared" / "data"
-    if not root.is_absolute():
-        root = repo / root
-    path = root / relative
-    if not path.exists():
-        if os.environ.get("CAIRN_REQUIRE_DATA", "").lower() in ("1", "true"):
-            pytest.fail(f"dataset {path} is missing and CAIRN_REQUIRE_DATA is set")
-        pytest.skip(f"dataset {path} is missing (set CAIRN_DATA)")
-    return path
-
 
 @pytest.fixture(scope="module")
 def lego():

@@ -1,6 +1,5 @@
 """The README's Python example runs as it is written and does what it says."""
 
-import os
 import pathlib
 import re
 
