@@ -191,6 +191,7 @@ class ReconstructOptions:
     edge_threshold: float
     num_octaves: int
     max_models: int
+    mapper: str
     threads: Optional[int]
     seed: int
     def __init__(self, **kwargs: Any) -> None: ...

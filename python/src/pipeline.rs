@@ -14,6 +14,7 @@ use cairn_io::ground_truth::{GroundTruthFormat, read_ground_truth};
 use cairn_pipeline::{
     Align, CameraOptions, Database, DenseOptions, PipelineError, ReconstructOptions, Workspace,
 };
+use cairn_sfm::{MapperKind, MapperOptions};
 use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
@@ -108,6 +109,8 @@ pub struct PyReconstructOptions {
     num_octaves: usize,
     /// The most models built from images that fall apart in disconnected groups.
     max_models: usize,
+    /// "incremental" (one image after another) or "global" (all rotations, then all positions at once).
+    mapper: String,
     /// Worker threads (None: all cores). The result does not depend on it.
     threads: Option<usize>,
     /// The seed of every random choice.
@@ -125,6 +128,7 @@ const RECONSTRUCT_FIELDS: &[&str] = &[
     "edge_threshold",
     "num_octaves",
     "max_models",
+    "mapper",
     "threads",
     "seed",
 ];
@@ -143,6 +147,7 @@ impl Default for PyReconstructOptions {
             edge_threshold: d.sift.edge_threshold,
             num_octaves: d.sift.num_octaves,
             max_models: d.max_models,
+            mapper: d.mapper.kind.name().into(),
             threads: d.threads,
             seed: d.seed,
         }
@@ -175,6 +180,10 @@ impl PyReconstructOptions {
                 ));
             }
         };
+        let kind: MapperKind = self
+            .mapper
+            .parse()
+            .map_err(|e: String| value_error("mapper", e))?;
         if self.threads == Some(0) {
             return Err(value_error(
                 "threads",
@@ -192,6 +201,10 @@ impl PyReconstructOptions {
             },
             pairs,
             max_models: self.max_models,
+            mapper: MapperOptions {
+                kind,
+                ..defaults.mapper.clone()
+            },
             threads: self.threads,
             seed: self.seed,
             ..defaults

@@ -131,6 +131,8 @@ pub struct ReconstructReport {
     pub models: Vec<ModelReport>,
     pub unregistered_images: Vec<String>,
     pub mapper: Vec<cairn_sfm::SfmSummary>,
+    /// When no model came out: why (the mapper's reason for its first image).
+    pub no_model_reason: Option<String>,
 }
 
 /// The models and the report of [`reconstruct`].
@@ -300,6 +302,14 @@ fn run(
     let graph = match_graph(&db, images_dir, &ex.colors, &wanted)?;
     let mapper = Mapper::new(mapper_options)?;
     let models = mapper.run_models_reporting(&graph, options.max_models, progress)?;
+    let no_model_reason = match models.first() {
+        Some(m) if m.reconstruction.num_reg_images() >= 2 => None,
+        Some(m) => Some(m.summary.unregistered_images.first().map_or_else(
+            || "fewer than two images registered".to_string(),
+            |f| f.reason.clone(),
+        )),
+        None => Some("fewer than two images".to_string()),
+    };
     let models: Vec<_> = models
         .into_iter()
         .filter(|m| m.reconstruction.num_reg_images() >= 2)
@@ -309,7 +319,8 @@ fn run(
         seconds: t.elapsed().as_secs_f64(),
         reused: false,
         detail: format!(
-            "{} model(s), {} of {} images registered",
+            "{} mapper, {} model(s), {} of {} images registered",
+            mapper.options().kind,
             models.len(),
             models
                 .iter()
@@ -376,6 +387,7 @@ fn run(
         models: model_reports,
         unregistered_images: unregistered,
         mapper: models.iter().map(|m| m.summary.clone()).collect(),
+        no_model_reason,
     };
     write_json(&workspace.report().join("summary.json"), &report)?;
     crate::refresh_report(workspace.root());

@@ -95,7 +95,17 @@ pub(crate) fn adjust(
         }
     }
     let started = Instant::now();
-    let summary = solve(&mut problem, &a.solver, |_| {})?;
+    let summary = solve(&mut problem, &a.solver, |it| {
+        tracing::trace!(
+            iteration = it.iteration,
+            cost = it.cost,
+            change = it.cost_change,
+            lambda = it.lambda,
+            accepted = it.step_accepted,
+            rho = it.relative_decrease,
+            "bundle adjustment step"
+        )
+    })?;
     debug!(
         free = a.free.len(),
         poses = poses.len(),

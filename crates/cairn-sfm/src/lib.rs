@@ -27,10 +27,15 @@
 //! seed give the same model.
 
 mod ba;
+mod builder;
 mod error;
+mod global;
+mod incremental;
 mod input;
 mod mapper;
 mod options;
+mod prepare;
+mod registration;
 mod summary;
 mod verification;
 
@@ -38,10 +43,11 @@ pub use ba::{ModelBaOptions, bundle_adjust_model};
 pub use cairn_optim::IntrinsicsGroups;
 pub use error::SfmError;
 pub use input::{InputImage, MatchGraph, Node, PairInput, Tracks};
-pub use mapper::{InitialPairReport, Mapper, MapperOutput, VerifiedPair};
-pub use options::MapperOptions;
+pub use mapper::{InitialPairReport, Mapper, MapperOutput};
+pub use options::{GlobalOptions, MapperKind, MapperOptions};
+pub use prepare::VerifiedPair;
 pub use summary::{
-    BaReport, ImageFailure, InitialPairAttempt, PairReport, PhaseSeconds, SfmSummary,
+    BaReport, GlobalReport, ImageFailure, InitialPairAttempt, PairReport, PhaseSeconds, SfmSummary,
 };
 pub use verification::{
     InlierCounts, PairGeometry, PairKeypoints, pair_pose, pair_seed, verify_pair,

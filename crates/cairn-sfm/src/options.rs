@@ -5,10 +5,146 @@ use cairn_optim::IntrinsicsGroups;
 
 use crate::SfmError;
 
+/// Which mapper builds the model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapperKind {
+    /// One image after another from an initial pair (COLMAP's incremental mapper).
+    #[default]
+    Incremental,
+    /// Every rotation at once from the view graph, then every position and point at once (GLOMAP, COLMAP 4's
+    /// `global_mapper`), then global bundle adjustment.
+    Global,
+}
+
+impl MapperKind {
+    pub const ALL: [MapperKind; 2] = [MapperKind::Incremental, MapperKind::Global];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            MapperKind::Incremental => "incremental",
+            MapperKind::Global => "global",
+        }
+    }
+}
+
+impl std::fmt::Display for MapperKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for MapperKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        MapperKind::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| format!("unknown mapper {s:?} (incremental or global)"))
+    }
+}
+
+/// The global mapper's own options ([`MapperKind::Global`]); triangulation, bundle adjustment and
+/// filtering take the shared fields of [`MapperOptions`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct GlobalOptions {
+    /// A pair enters the view graph with at least this many inliers. Default 30 (GLOMAP's).
+    pub min_pair_inliers: usize,
+    /// A pair that closes triangles of the view graph is kept when at least one of them has its three
+    /// relative rotations compose to within this angle of the identity, in degrees. Default 5.
+    pub max_triplet_error_deg: f64,
+    /// After rotation averaging, a pair whose relative rotation disagrees with the averaged rotations by
+    /// more than this is dropped and the rotations averaged again, in degrees. Default 10 (GLOMAP's).
+    pub max_rotation_error_deg: f64,
+    /// Iterations of the robust rotation averaging (L1, then Geman-McClure IRLS). Default 100.
+    pub rotation_max_iterations: usize,
+    /// Scale of the Geman-McClure loss of rotation averaging, in degrees. Default 5.
+    pub rotation_loss_scale_deg: f64,
+    /// Global positioning uses at most this many tracks per image (the longest first). Default 1000.
+    pub positioning_max_tracks_per_image: usize,
+    /// Levenberg-Marquardt iterations of global positioning. Default 100.
+    pub positioning_max_iterations: usize,
+    /// Scale of the Huber loss of global positioning on the direction residual (unitless, about the sine
+    /// of the angle between a ray and its point). Default 0.1 (GLOMAP's).
+    pub positioning_loss_scale: f64,
+    /// After positioning, an observation whose ray is further than this from its point is left out of
+    /// the first bundle adjustment, in degrees. Default 3.
+    pub positioning_max_angle_deg: f64,
+}
+
+impl Default for GlobalOptions {
+    fn default() -> Self {
+        Self {
+            min_pair_inliers: 30,
+            max_triplet_error_deg: 5.0,
+            max_rotation_error_deg: 10.0,
+            rotation_max_iterations: 100,
+            rotation_loss_scale_deg: 5.0,
+            positioning_max_tracks_per_image: 1000,
+            positioning_max_iterations: 100,
+            positioning_loss_scale: 0.1,
+            positioning_max_angle_deg: 3.0,
+        }
+    }
+}
+
+impl GlobalOptions {
+    pub fn validate(&self) -> Result<(), SfmError> {
+        let bad = |field, value: String, reason| {
+            Err(SfmError::InvalidOption {
+                field,
+                value,
+                reason,
+            })
+        };
+        for (field, v) in [
+            ("global.max_triplet_error_deg", self.max_triplet_error_deg),
+            ("global.max_rotation_error_deg", self.max_rotation_error_deg),
+            (
+                "global.rotation_loss_scale_deg",
+                self.rotation_loss_scale_deg,
+            ),
+            ("global.positioning_loss_scale", self.positioning_loss_scale),
+            (
+                "global.positioning_max_angle_deg",
+                self.positioning_max_angle_deg,
+            ),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v.to_string(), "must be finite and positive");
+            }
+        }
+        for (field, v) in [
+            ("global.min_pair_inliers", self.min_pair_inliers),
+            (
+                "global.rotation_max_iterations",
+                self.rotation_max_iterations,
+            ),
+            (
+                "global.positioning_max_tracks_per_image",
+                self.positioning_max_tracks_per_image,
+            ),
+            (
+                "global.positioning_max_iterations",
+                self.positioning_max_iterations,
+            ),
+        ] {
+            if v == 0 {
+                return bad(field, v.to_string(), "must be at least 1");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Options of [`crate::Mapper`]. Thresholds in pixels, angles in degrees. Defaults follow COLMAP's
 /// incremental mapper where the course data do not ask for something else.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MapperOptions {
+    /// Incremental or global. Default incremental.
+    pub kind: MapperKind,
+    /// The global mapper's own options.
+    pub global: GlobalOptions,
     /// Geometric verification of every pair (E, F and H by RANSAC; 4 px by default).
     pub two_view: TwoViewOptions,
     /// A verified pair with fewer inliers than this adds nothing to the tracks. Default 15.
@@ -79,6 +215,8 @@ pub struct MapperOptions {
 impl Default for MapperOptions {
     fn default() -> Self {
         Self {
+            kind: MapperKind::Incremental,
+            global: GlobalOptions::default(),
             two_view: TwoViewOptions::default(),
             min_pair_inliers: 15,
             init_min_inliers: 50,
@@ -115,6 +253,7 @@ impl MapperOptions {
     /// Checks every field; [`SfmError::InvalidOption`] names the first one out of range.
     pub fn validate(&self) -> Result<(), SfmError> {
         self.two_view.validate()?;
+        self.global.validate()?;
         let bad = |field, value: String, reason| {
             Err(SfmError::InvalidOption {
                 field,

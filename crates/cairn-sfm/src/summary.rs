@@ -3,6 +3,8 @@
 
 use serde::Serialize;
 
+use crate::options::MapperKind;
+
 /// The verification of one image pair.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct PairReport {
@@ -55,6 +57,8 @@ pub struct BaReport {
 /// The summary of a mapper run.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct SfmSummary {
+    /// Which mapper built the model.
+    pub mapper: MapperKind,
     pub num_images: usize,
     pub num_registered_images: usize,
     /// In registration order.
@@ -76,6 +80,30 @@ pub struct SfmSummary {
     pub num_global_ba: usize,
     /// Wall-clock seconds of each phase of the run.
     pub seconds: PhaseSeconds,
+    /// What the global mapper did before bundle adjustment; `None` for the incremental mapper.
+    pub global: Option<GlobalReport>,
+}
+
+/// The global mapper's view graph, rotation averaging and global positioning.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct GlobalReport {
+    /// Pairs with a relative pose and enough inliers.
+    pub num_view_graph_pairs: usize,
+    /// Pairs dropped because every triangle they close is inconsistent.
+    pub num_triplet_rejected_pairs: usize,
+    /// Pairs dropped after rotation averaging for disagreeing with the averaged rotations.
+    pub num_rotation_rejected_pairs: usize,
+    /// Images in the largest connected part of the view graph (the ones positioned).
+    pub num_connected_images: usize,
+    pub rotation_iterations: usize,
+    /// Median and largest angle between each kept pair's relative rotation and the averaged ones, degrees.
+    pub rotation_residual_median_deg: f64,
+    pub rotation_residual_max_deg: f64,
+    pub positioning_tracks: usize,
+    pub positioning_observations: usize,
+    pub positioning_iterations: usize,
+    /// Median angle between each observation's ray and its point after positioning, degrees.
+    pub positioning_median_angle_deg: f64,
 }
 
 /// Where a mapper run spent its time, in wall-clock seconds.
@@ -93,6 +121,10 @@ pub struct PhaseSeconds {
     pub global_ba: f64,
     /// The final rounds of global bundle adjustment, filtering and retriangulation.
     pub final_ba: f64,
+    /// The global mapper: the view graph and rotation averaging.
+    pub rotation_averaging: f64,
+    /// The global mapper: positions and points at once.
+    pub global_positioning: f64,
 }
 
 impl std::fmt::Display for SfmSummary {

@@ -6,6 +6,7 @@ use anyhow::{Result, bail};
 use cairn_core::CameraModel;
 use cairn_features::pairs::PairSelection;
 use cairn_pipeline::{CameraOptions, ReconstructOptions, Workspace, reconstruct};
+use cairn_sfm::{MapperKind, MapperOptions};
 use clap::{Args, ValueEnum};
 
 use crate::progress::Bars;
@@ -59,6 +60,10 @@ pub struct ReconstructArgs {
     /// The most models built from images that fall apart in disconnected groups.
     #[arg(long, default_value_t = 10)]
     pub max_models: usize,
+    /// `incremental`: one image after another from an initial pair (COLMAP's mapper); `global`: every
+    /// rotation, then every position and point at once, then bundle adjustment (GLOMAP's).
+    #[arg(long, default_value_t = MapperKind::Incremental)]
+    pub mapper: MapperKind,
     /// Worker threads of every stage, bundle adjustment included (default: all cores). The result does
     /// not depend on it.
     #[arg(long)]
@@ -104,6 +109,10 @@ impl ReconstructArgs {
                 },
             },
             max_models: self.max_models,
+            mapper: MapperOptions {
+                kind: self.mapper,
+                ..defaults.mapper.clone()
+            },
             threads: self.threads,
             seed: self.seed,
             ..defaults
@@ -118,9 +127,9 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> Result<()> {
     print!("{}", out.report);
     if out.models.is_empty() {
         bail!(
-            "nothing could be reconstructed from {} image(s): no image pair gave a usable initial pair \
-             (see {})",
+            "nothing could be reconstructed from {} image(s): {} (see {})",
             out.report.num_images,
+            out.report.no_model_reason.as_deref().unwrap_or("no model"),
             workspace.report().join("summary.json").display()
         );
     }

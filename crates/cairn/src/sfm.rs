@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use cairn_pipeline::Workspace;
 use cairn_pipeline::course::{CourseOptions, run_course};
-use cairn_sfm::MapperOptions;
+use cairn_sfm::{MapperKind, MapperOptions};
 use clap::Args;
 
 use crate::progress::Bars;
@@ -31,6 +31,9 @@ pub struct SfmArgs {
     /// Seed of every random choice.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// `incremental` (one image after another) or `global` (every rotation, then every position at once).
+    #[arg(long, default_value_t = MapperKind::Incremental)]
+    pub mapper: MapperKind,
     /// Skip the figures.
     #[arg(long)]
     pub no_figures: bool,
@@ -43,6 +46,7 @@ pub fn run(args: SfmArgs, quiet: bool) -> Result<()> {
         num_images: args.num_images,
         mapper: MapperOptions {
             seed: args.seed,
+            kind: args.mapper,
             ..MapperOptions::default()
         },
         figures: !args.no_figures,

@@ -1,0 +1,308 @@
+//! Rotation averaging (Chatterjee and Govindu, "Robust relative rotation averaging", 2017): rotations
+//! from a maximum spanning tree of the view graph, then iteratively reweighted least squares in the
+//! tangent space of SO(3), first with L1 weights, then with the Geman-McClure loss.
+//!
+//! Each camera's `cam_from_world` rotation `R_i` is updated on the left, `R_i ← exp(w_i) R_i`. An edge
+//! `b_from_a` wants `R_b R_aᵀ = R_ba`; to first order, with `Q = R_b R_aᵀ`, that is
+//! `w_b − Q w_a = log(R_ba Qᵀ)`. The normal equations of these 3-vectors are solved matrix-free by
+//! conjugate gradients: `Qᵀ Q = I`, so each node's diagonal block is a multiple of the identity and the
+//! Jacobi preconditioner is one number per node.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Rotation3, Vector3};
+
+use super::view_graph::ViewGraph;
+
+/// The rotations and how they came out.
+pub(crate) struct Averaged {
+    /// `cam_from_world` per node of the graph.
+    pub rotations: Vec<Rotation3<f64>>,
+    pub iterations: usize,
+}
+
+/// Options of [`average`].
+pub(crate) struct RotationOptions {
+    pub max_iterations: usize,
+    /// Geman-McClure scale, radians.
+    pub loss_scale_rad: f64,
+}
+
+/// The angle between edge `k`'s relative rotation and the one `rotations` imply, radians.
+pub(crate) fn edge_error_rad(graph: &ViewGraph, rotations: &[Rotation3<f64>], k: usize) -> f64 {
+    let e = &graph.edges[k];
+    let implied = rotations[e.b] * rotations[e.a].inverse();
+    (e.b_from_a * implied.inverse()).angle()
+}
+
+/// Rotations for a connected graph, `root`'s held at the identity.
+pub(crate) fn average(graph: &ViewGraph, root: usize, options: &RotationOptions) -> Averaged {
+    let mut rotations = spanning_tree(graph, root);
+    let iterations = refine(graph, root, &mut rotations, options);
+    Averaged {
+        rotations,
+        iterations,
+    }
+}
+
+/// Rotations chained along the maximum spanning tree by inlier count (Kruskal), from `root`.
+fn spanning_tree(graph: &ViewGraph, root: usize) -> Vec<Rotation3<f64>> {
+    let n = graph.images.len();
+    let mut order: Vec<usize> = (0..graph.edges.len()).collect();
+    order.sort_by(|&x, &y| {
+        graph.edges[y]
+            .num_inliers
+            .cmp(&graph.edges[x].num_inliers)
+            .then(x.cmp(&y))
+    });
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn find(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    let mut tree: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for k in order {
+        let e = &graph.edges[k];
+        let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
+        if ra != rb {
+            parent[ra] = rb;
+            tree[e.a].push(k);
+            tree[e.b].push(k);
+        }
+    }
+    let mut rotations = vec![Rotation3::identity(); n];
+    let mut seen = vec![false; n];
+    seen[root] = true;
+    let mut queue = VecDeque::from([root]);
+    while let Some(i) = queue.pop_front() {
+        for &k in &tree[i] {
+            let e = &graph.edges[k];
+            let j = if e.a == i { e.b } else { e.a };
+            if !seen[j] {
+                seen[j] = true;
+                rotations[j] = graph.rotation(k, i) * rotations[i];
+                queue.push_back(j);
+            }
+        }
+    }
+    rotations
+}
+
+/// IRLS: L1 weights until the updates settle, then Geman-McClure. Returns the iterations run.
+fn refine(
+    graph: &ViewGraph,
+    root: usize,
+    rotations: &mut [Rotation3<f64>],
+    options: &RotationOptions,
+) -> usize {
+    let n = rotations.len();
+    let m = graph.edges.len();
+    if n < 2 || m == 0 {
+        return 0;
+    }
+    // Per edge: Q = R_b R_aᵀ, the residual log(R_ba Qᵀ) and the weight.
+    let mut q = vec![Rotation3::identity(); m];
+    let mut r = vec![Vector3::zeros(); m];
+    let mut w = vec![0.0; m];
+    let mut x = vec![Vector3::zeros(); n];
+    let mut l1 = true;
+    let sigma2 = options.loss_scale_rad * options.loss_scale_rad;
+    let mut cg = Cg::new(n);
+    for iteration in 0..options.max_iterations {
+        for (k, e) in graph.edges.iter().enumerate() {
+            q[k] = rotations[e.b] * rotations[e.a].inverse();
+            r[k] = (e.b_from_a * q[k].inverse()).scaled_axis();
+            let norm2 = r[k].norm_squared();
+            w[k] = if l1 {
+                1.0 / norm2.sqrt().max(1e-4)
+            } else {
+                sigma2 / (norm2 + sigma2).powi(2)
+            };
+        }
+        cg.solve(graph, root, &q, &r, &w, &mut x);
+        let mut largest: f64 = 0.0;
+        for (rot, xi) in rotations.iter_mut().zip(&x) {
+            *rot = Rotation3::new(*xi) * *rot;
+            largest = largest.max(xi.norm());
+        }
+        if largest < 1e-5 {
+            if l1 {
+                l1 = false;
+            } else {
+                return iteration + 1;
+            }
+        }
+    }
+    options.max_iterations
+}
+
+/// Matrix-free preconditioned conjugate gradients on the weighted normal equations.
+struct Cg {
+    b: Vec<Vector3<f64>>,
+    res: Vec<Vector3<f64>>,
+    z: Vec<Vector3<f64>>,
+    p: Vec<Vector3<f64>>,
+    ap: Vec<Vector3<f64>>,
+    diag: Vec<f64>,
+}
+
+impl Cg {
+    fn new(n: usize) -> Self {
+        Self {
+            b: vec![Vector3::zeros(); n],
+            res: vec![Vector3::zeros(); n],
+            z: vec![Vector3::zeros(); n],
+            p: vec![Vector3::zeros(); n],
+            ap: vec![Vector3::zeros(); n],
+            diag: vec![0.0; n],
+        }
+    }
+
+    /// `Aᵀ W A p`, the root's rows and columns left out.
+    fn apply(
+        graph: &ViewGraph,
+        root: usize,
+        q: &[Rotation3<f64>],
+        w: &[f64],
+        p: &[Vector3<f64>],
+        out: &mut [Vector3<f64>],
+    ) {
+        out.iter_mut().for_each(|o| *o = Vector3::zeros());
+        for (k, e) in graph.edges.iter().enumerate() {
+            let d = w[k] * (p[e.b] - q[k] * p[e.a]);
+            out[e.b] += d;
+            out[e.a] -= q[k].inverse() * d;
+        }
+        out[root] = Vector3::zeros();
+    }
+
+    #[allow(clippy::needless_range_loop)] // x, res, p, z in step: clearer by index
+    fn solve(
+        &mut self,
+        graph: &ViewGraph,
+        root: usize,
+        q: &[Rotation3<f64>],
+        r: &[Vector3<f64>],
+        w: &[f64],
+        x: &mut [Vector3<f64>],
+    ) {
+        let n = x.len();
+        self.b.iter_mut().for_each(|v| *v = Vector3::zeros());
+        self.diag.iter_mut().for_each(|v| *v = 0.0);
+        for (k, e) in graph.edges.iter().enumerate() {
+            self.b[e.b] += w[k] * r[k];
+            self.b[e.a] -= w[k] * (q[k].inverse() * r[k]);
+            self.diag[e.a] += w[k];
+            self.diag[e.b] += w[k];
+        }
+        self.b[root] = Vector3::zeros();
+        x.iter_mut().for_each(|v| *v = Vector3::zeros());
+        self.res.copy_from_slice(&self.b);
+        let precondition = |diag: &[f64], res: &[Vector3<f64>], z: &mut [Vector3<f64>]| {
+            for i in 0..res.len() {
+                z[i] = if i == root || diag[i] <= 0.0 {
+                    Vector3::zeros()
+                } else {
+                    res[i] / diag[i]
+                };
+            }
+        };
+        precondition(&self.diag, &self.res, &mut self.z);
+        self.p.copy_from_slice(&self.z);
+        let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| -> f64 {
+            a.iter().zip(b).map(|(u, v)| u.dot(v)).sum()
+        };
+        let mut rz = dot(&self.res, &self.z);
+        let b_norm = dot(&self.b, &self.b).sqrt();
+        if b_norm == 0.0 {
+            return;
+        }
+        for _ in 0..(3 * n).min(500) {
+            Self::apply(graph, root, q, w, &self.p, &mut self.ap);
+            let pap = dot(&self.p, &self.ap);
+            if pap <= 0.0 {
+                break;
+            }
+            let alpha = rz / pap;
+            for i in 0..n {
+                x[i] += alpha * self.p[i];
+                self.res[i] -= alpha * self.ap[i];
+            }
+            if dot(&self.res, &self.res).sqrt() <= 1e-10 * b_norm {
+                break;
+            }
+            precondition(&self.diag, &self.res, &mut self.z);
+            let rz_next = dot(&self.res, &self.z);
+            let beta = rz_next / rz;
+            rz = rz_next;
+            for i in 0..n {
+                self.p[i] = self.z[i] + beta * self.p[i];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::view_graph::Edge;
+    use super::*;
+    use cairn_core::ImageId;
+
+    #[test]
+    fn noisy_relative_rotations_and_an_outlier_average_to_the_truth() {
+        // 12 cameras, every pair an edge, 1° noise on each, one edge 60° wrong.
+        let n = 12;
+        let truth: Vec<Rotation3<f64>> = (0..n)
+            .map(|i| {
+                let t = i as f64;
+                Rotation3::from_euler_angles(0.3 * t.sin(), 0.5 * t, 0.2 * t.cos())
+            })
+            .collect();
+        let mut edges = Vec::new();
+        let mut s = 1u64;
+        let mut noise = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2f64.to_radians()
+        };
+        for a in 0..n {
+            for b in a + 1..n {
+                let jitter = Rotation3::from_euler_angles(noise(), noise(), noise());
+                edges.push(Edge {
+                    a,
+                    b,
+                    b_from_a: jitter * truth[b] * truth[a].inverse(),
+                    num_inliers: 100 + a + b,
+                    median_tri_angle_deg: 5.0,
+                });
+            }
+        }
+        edges[5].b_from_a = Rotation3::from_euler_angles(1.0, 0.0, 0.0) * edges[5].b_from_a;
+        let graph = ViewGraph {
+            images: (1..=n as u32).map(ImageId).collect(),
+            edges,
+            num_triplet_rejected: 0,
+        };
+        let out = average(
+            &graph,
+            0,
+            &RotationOptions {
+                max_iterations: 100,
+                loss_scale_rad: 5f64.to_radians(),
+            },
+        );
+        let worst = (0..n)
+            .map(|i| {
+                let rel = out.rotations[i] * out.rotations[0].inverse();
+                let true_rel = truth[i] * truth[0].inverse();
+                (rel * true_rel.inverse()).angle().to_degrees()
+            })
+            .fold(0.0, f64::max);
+        assert!(worst < 0.5, "worst rotation error {worst}°");
+        assert!(edge_error_rad(&graph, &out.rotations, 5).to_degrees() > 50.0);
+    }
+}
