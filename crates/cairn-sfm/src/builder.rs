@@ -26,6 +26,8 @@ pub(crate) struct ModelBuilder<'a> {
     /// The initial pair: the first image's pose and one translation coordinate of the second fix the
     /// similarity that images alone cannot determine.
     pub gauge: Option<(ImageId, ImageId)>,
+    /// The robust loss of every bundle adjustment.
+    pub loss: Loss,
     pub num_local_ba: usize,
     pub num_global_ba: usize,
 }
@@ -213,34 +215,7 @@ impl ModelBuilder<'_> {
         fix_scale: bool,
         refine: IntrinsicsGroups,
     ) -> Result<Option<BaReport>, SfmError> {
-        let scale_px = self.opts.ba_loss_scale_px;
-        self.bundle_adjust_with_loss(
-            free,
-            points,
-            (max_iterations, function_tolerance),
-            fix_scale,
-            refine,
-            scale_px,
-        )
-    }
-
-    /// [`Self::bundle_adjust`] with a Cauchy loss of scale `loss_scale_px` (0: plain least squares).
-    pub(crate) fn bundle_adjust_with_loss(
-        &mut self,
-        free: &BTreeSet<ImageId>,
-        points: &[Point3DId],
-        (max_iterations, function_tolerance): (usize, f64),
-        fix_scale: bool,
-        refine: IntrinsicsGroups,
-        loss_scale_px: f64,
-    ) -> Result<Option<BaReport>, SfmError> {
-        let loss = if loss_scale_px > 0.0 {
-            Loss::Cauchy {
-                scale_px: loss_scale_px,
-            }
-        } else {
-            Loss::Trivial
-        };
+        let loss = self.loss;
         let adjustment = Adjustment {
             free,
             points,
@@ -266,16 +241,6 @@ impl ModelBuilder<'_> {
         &mut self,
         function_tolerance: f64,
     ) -> Result<Option<BaReport>, SfmError> {
-        let scale_px = self.opts.ba_loss_scale_px;
-        self.global_ba_with_loss(function_tolerance, scale_px)
-    }
-
-    /// [`Self::global_ba`] with a Cauchy loss of scale `loss_scale_px`.
-    pub(crate) fn global_ba_with_loss(
-        &mut self,
-        function_tolerance: f64,
-        loss_scale_px: f64,
-    ) -> Result<Option<BaReport>, SfmError> {
         let free: BTreeSet<ImageId> = self.rec.registered_images().map(|i| i.id()).collect();
         let points = self.all_points();
         self.num_global_ba += 1;
@@ -285,13 +250,12 @@ impl ModelBuilder<'_> {
         } else {
             IntrinsicsGroups::NONE
         };
-        self.bundle_adjust_with_loss(
+        self.bundle_adjust(
             &free,
             &points,
             (self.opts.global_ba_max_iterations, function_tolerance),
             true,
             refine,
-            loss_scale_px,
         )
     }
 

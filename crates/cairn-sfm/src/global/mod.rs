@@ -288,6 +288,7 @@ pub(crate) fn build(
         points = positioned_points,
         removed, "positioned model filtered"
     );
+    builder.retriangulate()?;
     seconds.global_ba = clock.lap();
     summary.registered_images = graph.images.iter().map(|&id| lookup.name(id)).collect();
     summary.global = Some(report);
