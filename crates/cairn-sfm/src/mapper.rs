@@ -220,11 +220,7 @@ impl Mapper {
         // ---- final global bundle adjustment, filtering and retriangulation ----
         let errors_before = builder.observation_errors();
         summary.mean_reprojection_error_before_final_ba_px = mean(&errors_before);
-        let tolerance = match opts.kind {
-            MapperKind::Incremental => opts.final_ba_function_tolerance,
-            MapperKind::Global => opts.global_ba_function_tolerance,
-        };
-        summary.final_ba = builder.final_rounds(tolerance)?;
+        summary.final_ba = builder.final_rounds(opts.final_ba_function_tolerance)?;
         seconds.final_ba = clock.lap();
         let errors_after = builder.observation_errors();
         summary.mean_reprojection_error_after_final_ba_px = mean(&errors_after);

@@ -67,8 +67,9 @@ pub struct GlobalOptions {
     /// Scale of the Huber loss of global positioning on the direction residual (unitless, about the sine
     /// of the angle between a ray and its point). Default 0.1 (GLOMAP's).
     pub positioning_loss_scale: f64,
-    /// After positioning, an observation whose ray is further than this from its point is left out of
-    /// the first bundle adjustment, in degrees. Default 3.
+    /// After positioning, an observation whose ray is further than this from its point stays out of the
+    /// model, and a positioning whose median observation is further did not converge: nothing is
+    /// registered then. In degrees. Default 3.
     pub positioning_max_angle_deg: f64,
 }
 

@@ -95,6 +95,9 @@ pub struct GlobalReport {
     pub num_rotation_rejected_pairs: usize,
     /// Images in the largest connected part of the view graph (the ones positioned).
     pub num_connected_images: usize,
+    /// Independent loops of that part after cleaning (pairs − images + 1): 0 for a tree, such as a chain
+    /// of pairs, whose rotations nothing checks and whose drift only bundle adjustment can reduce.
+    pub num_independent_loops: usize,
     pub rotation_iterations: usize,
     /// Median and largest angle between each kept pair's relative rotation and the averaged ones, degrees.
     pub rotation_residual_median_deg: f64,

@@ -13,7 +13,7 @@ use std::collections::{BTreeMap, HashMap};
 use cairn_core::{ImageId, Progress, Rigid3};
 use cairn_scene::TrackElement;
 use nalgebra::{UnitQuaternion, Vector3};
-use tracing::info;
+use tracing::{info, warn};
 
 use crate::SfmError;
 use crate::builder::ModelBuilder;
@@ -138,6 +138,13 @@ pub(crate) fn build(
     report.rotation_residual_median_deg = median(&residuals);
     report.rotation_residual_max_deg = residuals.iter().copied().fold(0.0, f64::max);
     report.num_connected_images = graph.images.len();
+    report.num_independent_loops = (graph.edges.len() + 1).saturating_sub(graph.images.len());
+    if report.num_independent_loops == 0 {
+        warn!(
+            images = graph.images.len(),
+            "the view graph is a tree (a chain of pairs?): no loop checks its rotations, which drift along it"
+        );
+    }
     let widest = graph
         .edges
         .iter()
@@ -209,11 +216,21 @@ pub(crate) fn build(
     }
     report.positioning_tracks = points_used;
     report.positioning_observations = rays.len();
+    // Centres start from the spanning tree of the view graph, each pair's baseline taken as one: a
+    // random start (GLOMAP's) folds long sequences (on a 1000-image street, rotations up to 28° off
+    // after bundle adjustment); chained directions give the sequence's shape, and positioning then
+    // fixes the baselines' lengths.
+    let root = best_connected(&graph);
+    let mut centers = vec![Vector3::zeros(); graph.images.len()];
+    for (k, from, to) in graph.spanning_tree(root) {
+        centers[to] = centers[from] + rotations[from].inverse() * graph.center_direction(k, from);
+    }
     let positioned = position(
         graph.images.len(),
         points_used,
         &rays,
         &PositioningOptions {
+            initial_centers: Some(centers),
             max_iterations: g.positioning_max_iterations,
             loss_scale: g.positioning_loss_scale,
             seed: opts.seed,
@@ -236,6 +253,19 @@ pub(crate) fn build(
         "cameras and points positioned"
     );
     seconds.global_positioning = clock.lap();
+    let median = report.positioning_median_angle_deg;
+    if median.is_nan() || median > g.positioning_max_angle_deg {
+        fail_all(
+            &mut failures,
+            &format!(
+                "global positioning did not converge: the median angle between a ray and its point is {:.2}° \
+                 (at most {}° expected)",
+                report.positioning_median_angle_deg, g.positioning_max_angle_deg
+            ),
+        );
+        summary.global = Some(report);
+        return Ok(failures);
+    }
 
     // ---- the model: every positioned image registered, the positioned points kept where they agree ----
     for (node, &id) in graph.images.iter().enumerate() {
@@ -278,17 +308,17 @@ pub(crate) fn build(
     builder.gauge = partner.map(|p| (graph.images[root], graph.images[p]));
     progress.advance_to(graph.images.len() as u64);
 
-    // ---- filtering of the positioned model; the shared final rounds adjust it ----
-    // Positioning leaves rays within hundredths of a degree of their points where rotations and
-    // matches agree: the model goes to the final rounds (retriangulation, bundle adjustment,
-    // filtering) as it is, without the wrong observations, which a wide first filter removes.
-    let positioned_points = builder.rec.num_points3d();
-    let removed = builder.filter(None)?;
+    // ---- the shared final rounds adjust it ----
+    // The positioned points keep every observation within `positioning_max_angle_deg` of its ray,
+    // unfiltered by reprojection error: where the rotations drifted (a sequence without loops),
+    // pixels are far off until bundle adjustment has moved the poses, and a pixel filter first would
+    // take the observations that can move them. Retriangulation first, so that the first adjustment
+    // has every track.
+    let (created, _) = builder.retriangulate()?;
     info!(
-        points = positioned_points,
-        removed, "positioned model filtered"
+        positioned = builder.rec.num_points3d() - created,
+        created, "positioned model triangulated"
     );
-    builder.retriangulate()?;
     seconds.global_ba = clock.lap();
     summary.registered_images = graph.images.iter().map(|&id| lookup.name(id)).collect();
     summary.global = Some(report);

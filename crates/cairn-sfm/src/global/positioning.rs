@@ -23,6 +23,8 @@ pub(crate) struct Ray {
 }
 
 pub(crate) struct PositioningOptions {
+    /// Where the centres start (one per camera); `None`: uniformly in [−1, 1]³, as GLOMAP does.
+    pub initial_centers: Option<Vec<Vector3<f64>>>,
     pub max_iterations: usize,
     /// Huber scale on the residual's norm.
     pub loss_scale: f64,
@@ -59,6 +61,23 @@ impl SplitMix {
     }
 }
 
+/// The point nearest to the rays from the given centres (least squares on the distances to the
+/// lines); `None` when the rays are too close to parallel to place it.
+fn midpoint(rays: &[Ray], centers: &[Vector3<f64>]) -> Option<Vector3<f64>> {
+    let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
+    for r in rays {
+        let p = Matrix3::identity() - r.direction * r.direction.transpose();
+        a += p;
+        b += p * centers[r.camera];
+    }
+    let eigen = a.symmetric_eigenvalues();
+    let (lo, hi) = (eigen.min(), eigen.max());
+    if lo.is_nan() || lo <= 1e-6 * hi {
+        return None;
+    }
+    a.try_inverse().map(|inv| inv * b)
+}
+
 fn huber(e: f64, s: f64) -> f64 {
     if e <= s { e * e } else { 2.0 * s * e - s * s }
 }
@@ -88,10 +107,35 @@ pub(crate) fn position(
     stop: &dyn Fn() -> bool,
 ) -> Option<Positioned> {
     let mut rng = SplitMix(options.seed ^ 0x5EED_0F61_0B41);
-    let mut centers: Vec<Vector3<f64>> = (0..num_cameras).map(|_| rng.in_cube()).collect();
-    let mut points: Vec<Vector3<f64>> = (0..num_points).map(|_| rng.in_cube()).collect();
-    let mut scales = vec![1.0; rays.len()];
     let layout = Layout::new(num_cameras, num_points, rays);
+    let (mut centers, mut points) = match &options.initial_centers {
+        Some(c) if c.len() == num_cameras => {
+            let points: Vec<Vector3<f64>> = (0..num_points)
+                .map(|k| {
+                    let own = &rays[layout.point_start[k]..layout.point_start[k + 1]];
+                    midpoint(own, c).unwrap_or_else(|| rng.in_cube())
+                })
+                .collect();
+            (c.clone(), points)
+        }
+        _ => (
+            (0..num_cameras).map(|_| rng.in_cube()).collect(),
+            (0..num_points).map(|_| rng.in_cube()).collect(),
+        ),
+    };
+    // Each scale at its best for the start: d = max(0, vᵀu) / uᵀu.
+    let mut scales: Vec<f64> = rays
+        .iter()
+        .map(|r| {
+            let u = points[r.point] - centers[r.camera];
+            let uu = u.norm_squared();
+            if uu > 1e-300 {
+                (u.dot(&r.direction) / uu).max(0.0)
+            } else {
+                1.0
+            }
+        })
+        .collect();
     let s = options.loss_scale;
     let cost = |centers: &[Vector3<f64>], points: &[Vector3<f64>], scales: &[f64]| -> f64 {
         rays.par_iter()
@@ -108,6 +152,7 @@ pub(crate) fn position(
     let mut lambda = 1e-4;
     let mut lin = vec![Linearised::default(); rays.len()];
     let mut iterations = 0;
+    let mut accepted = vec![current];
     while iterations < options.max_iterations {
         if stop() {
             return None;
@@ -147,6 +192,13 @@ pub(crate) fn position(
             })
             .collect();
         let next = cost(&new_centers, &new_points, &new_scales);
+        tracing::trace!(
+            iteration = iterations,
+            cost = current,
+            next,
+            lambda,
+            "positioning step"
+        );
         if next < current {
             let gain = (current - next) / current.max(1e-300);
             points = new_points;
@@ -154,7 +206,12 @@ pub(crate) fn position(
             scales = new_scales;
             current = next;
             lambda = (lambda / 3.0).max(1e-10);
-            if gain < 1e-6 {
+            // The tail, where accepted steps gain a few parts in 10⁵ between rejected ones, is left to
+            // bundle adjustment: stop once five accepted steps have gained less than 1e-4 together.
+            accepted.push(current);
+            if gain < 1e-6
+                || (accepted.len() > 5 && accepted[accepted.len() - 6] - current < 1e-4 * current)
+            {
                 break;
             }
         } else {
@@ -450,6 +507,7 @@ mod tests {
             60,
             &rays,
             &PositioningOptions {
+                initial_centers: None,
                 max_iterations: 200,
                 loss_scale: 0.1,
                 seed: 0,

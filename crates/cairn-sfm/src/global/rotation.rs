@@ -8,9 +8,7 @@
 //! conjugate gradients: `Qᵀ Q = I`, so each node's diagonal block is a multiple of the identity and the
 //! Jacobi preconditioner is one number per node.
 
-use std::collections::VecDeque;
-
-use nalgebra::{Rotation3, Vector3};
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
 use super::view_graph::ViewGraph;
 
@@ -32,7 +30,13 @@ pub(crate) struct RotationOptions {
 pub(crate) fn edge_error_rad(graph: &ViewGraph, rotations: &[Rotation3<f64>], k: usize) -> f64 {
     let e = &graph.edges[k];
     let implied = rotations[e.b] * rotations[e.a].inverse();
-    (e.b_from_a * implied.inverse()).angle()
+    log(&(e.b_from_a * implied.inverse())).norm()
+}
+
+/// The rotation's axis times its angle, through the quaternion: `Rotation3`'s own goes through
+/// `acos` of the trace, which is NaN when rounding puts the trace of a near-identity rotation above 3.
+fn log(r: &Rotation3<f64>) -> Vector3<f64> {
+    UnitQuaternion::from_rotation_matrix(r).scaled_axis()
 }
 
 /// Rotations for a connected graph, `root`'s held at the identity.
@@ -45,48 +49,11 @@ pub(crate) fn average(graph: &ViewGraph, root: usize, options: &RotationOptions)
     }
 }
 
-/// Rotations chained along the maximum spanning tree by inlier count (Kruskal), from `root`.
+/// Rotations chained along the maximum spanning tree by inlier count, from `root`.
 fn spanning_tree(graph: &ViewGraph, root: usize) -> Vec<Rotation3<f64>> {
-    let n = graph.images.len();
-    let mut order: Vec<usize> = (0..graph.edges.len()).collect();
-    order.sort_by(|&x, &y| {
-        graph.edges[y]
-            .num_inliers
-            .cmp(&graph.edges[x].num_inliers)
-            .then(x.cmp(&y))
-    });
-    let mut parent: Vec<usize> = (0..n).collect();
-    fn find(parent: &mut [usize], mut x: usize) -> usize {
-        while parent[x] != x {
-            parent[x] = parent[parent[x]];
-            x = parent[x];
-        }
-        x
-    }
-    let mut tree: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for k in order {
-        let e = &graph.edges[k];
-        let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
-        if ra != rb {
-            parent[ra] = rb;
-            tree[e.a].push(k);
-            tree[e.b].push(k);
-        }
-    }
-    let mut rotations = vec![Rotation3::identity(); n];
-    let mut seen = vec![false; n];
-    seen[root] = true;
-    let mut queue = VecDeque::from([root]);
-    while let Some(i) = queue.pop_front() {
-        for &k in &tree[i] {
-            let e = &graph.edges[k];
-            let j = if e.a == i { e.b } else { e.a };
-            if !seen[j] {
-                seen[j] = true;
-                rotations[j] = graph.rotation(k, i) * rotations[i];
-                queue.push_back(j);
-            }
-        }
+    let mut rotations = vec![Rotation3::identity(); graph.images.len()];
+    for (k, from, to) in graph.spanning_tree(root) {
+        rotations[to] = graph.rotation(k, from) * rotations[from];
     }
     rotations
 }
@@ -114,7 +81,7 @@ fn refine(
     for iteration in 0..options.max_iterations {
         for (k, e) in graph.edges.iter().enumerate() {
             q[k] = rotations[e.b] * rotations[e.a].inverse();
-            r[k] = (e.b_from_a * q[k].inverse()).scaled_axis();
+            r[k] = log(&(e.b_from_a * q[k].inverse()));
             let norm2 = r[k].norm_squared();
             w[k] = if l1 {
                 1.0 / norm2.sqrt().max(1e-4)
@@ -276,6 +243,7 @@ mod tests {
                     a,
                     b,
                     b_from_a: jitter * truth[b] * truth[a].inverse(),
+                    b_center_in_a: Vector3::x(),
                     num_inliers: 100 + a + b,
                     median_tri_angle_deg: 5.0,
                 });

@@ -3,8 +3,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use cairn_core::ImageId;
-use nalgebra::{Rotation3, UnitQuaternion};
+use cairn_core::{ImageId, Rigid3};
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 use crate::MapperOptions;
@@ -18,6 +18,8 @@ pub(crate) struct Edge {
     pub b: usize,
     /// `b`'s camera from `a`'s camera.
     pub b_from_a: Rotation3<f64>,
+    /// Where `b`'s centre lies seen from `a`'s camera: a unit direction (the pair's scale is free).
+    pub b_center_in_a: Vector3<f64>,
     /// The pair's inlier count, the edge's weight in the spanning tree.
     pub num_inliers: usize,
     pub median_tri_angle_deg: f64,
@@ -64,7 +66,7 @@ pub(crate) fn build(
             g.median_tri_angle_deg = Some(angle);
         }
     });
-    let mut pairs: Vec<(ImageId, ImageId, Rotation3<f64>, usize, f64)> = Vec::new();
+    let mut pairs: Vec<(ImageId, ImageId, Rigid3, usize, f64)> = Vec::new();
     for vp in verified.iter().filter(|vp| vp.used) {
         let Some(g) = &vp.geometry else { continue };
         let Some(pose) = g.cam2_from_cam1.filter(|p| p.is_finite()) else {
@@ -76,7 +78,7 @@ pub(crate) fn build(
         pairs.push((
             vp.image_a,
             vp.image_b,
-            pose.rotation.to_rotation_matrix(),
+            pose,
             g.num_inliers(),
             g.median_tri_angle_deg.unwrap_or(0.0),
         ));
@@ -88,17 +90,20 @@ pub(crate) fn build(
         images.iter().enumerate().map(|(i, &id)| (id, i)).collect();
     let mut edges: Vec<Edge> = pairs
         .into_iter()
-        .map(|(ia, ib, r, n, angle)| {
+        .map(|(ia, ib, pose, n, angle)| {
             let (a, b) = (index[&ia], index[&ib]);
             let (a, b, b_from_a) = if a < b {
-                (a, b, r)
+                (a, b, pose)
             } else {
-                (b, a, r.inverse())
+                (b, a, pose.inverse())
             };
+            // b's centre in a's frame: x_a = −R_baᵀ t_ba (zero for a panoramic pair).
+            let center = b_from_a.inverse().translation;
             Edge {
                 a,
                 b,
-                b_from_a,
+                b_from_a: b_from_a.rotation.to_rotation_matrix(),
+                b_center_in_a: center.try_normalize(1e-12).unwrap_or_else(Vector3::zeros),
                 num_inliers: n,
                 median_tri_angle_deg: angle,
             }
@@ -135,6 +140,66 @@ impl ViewGraph {
         }
     }
 
+    /// The maximum spanning tree by inlier count (Kruskal), as `(edge, from, to)` in breadth-first order
+    /// from `root`: `from` is reached before `to`.
+    pub(crate) fn spanning_tree(&self, root: usize) -> Vec<(usize, usize, usize)> {
+        let n = self.images.len();
+        let mut order: Vec<usize> = (0..self.edges.len()).collect();
+        order.sort_by(|&x, &y| {
+            self.edges[y]
+                .num_inliers
+                .cmp(&self.edges[x].num_inliers)
+                .then(x.cmp(&y))
+        });
+        let mut parent: Vec<usize> = (0..n).collect();
+        fn find(parent: &mut [usize], mut x: usize) -> usize {
+            while parent[x] != x {
+                parent[x] = parent[parent[x]];
+                x = parent[x];
+            }
+            x
+        }
+        let mut tree: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for k in order {
+            let e = &self.edges[k];
+            let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
+            if ra != rb {
+                parent[ra] = rb;
+                tree[e.a].push(k);
+                tree[e.b].push(k);
+            }
+        }
+        let mut out = Vec::with_capacity(n.saturating_sub(1));
+        let mut seen = vec![false; n];
+        if root < n {
+            seen[root] = true;
+        }
+        let mut queue = std::collections::VecDeque::from([root]);
+        while let Some(i) = queue.pop_front() {
+            for &k in tree.get(i).into_iter().flatten() {
+                let e = &self.edges[k];
+                let j = if e.a == i { e.b } else { e.a };
+                if !seen[j] {
+                    seen[j] = true;
+                    out.push((k, i, j));
+                    queue.push_back(j);
+                }
+            }
+        }
+        out
+    }
+
+    /// Where `to`'s centre lies seen from `from`'s camera along edge `e`, a unit direction.
+    pub(crate) fn center_direction(&self, e: usize, from: usize) -> Vector3<f64> {
+        let edge = &self.edges[e];
+        if edge.a == from {
+            edge.b_center_in_a
+        } else {
+            // a's centre in b's frame: the opposite direction, turned into b's frame.
+            -(edge.b_from_a * edge.b_center_in_a)
+        }
+    }
+
     /// Per node, its neighbours and the edges to them.
     pub(crate) fn adjacency(&self) -> Vec<BTreeMap<usize, usize>> {
         let mut adj = vec![BTreeMap::new(); self.images.len()];
@@ -155,24 +220,25 @@ impl ViewGraph {
             .into_par_iter()
             .map(|k| {
                 let (a, b) = (self.edges[k].a, self.edges[k].b);
+                // The third nodes from the endpoint with fewer neighbours.
                 let (small, large) = if adj[a].len() <= adj[b].len() {
                     (a, b)
                 } else {
                     (b, a)
                 };
                 let mut in_triangle = false;
-                for (&c, &ac) in &adj[small] {
-                    let Some(&bc) = adj[large].get(&c) else {
+                for (&c, &small_c) in &adj[small] {
+                    let Some(&large_c) = adj[large].get(&c) else {
                         continue;
                     };
                     in_triangle = true;
+                    let (ac, bc) = if small == a {
+                        (small_c, large_c)
+                    } else {
+                        (large_c, small_c)
+                    };
                     // a → b → c → a.
-                    let (ab, bc_, ca) = (
-                        self.rotation(k, a),
-                        self.rotation(bc, b),
-                        self.rotation(ac, c),
-                    );
-                    let around = ca * bc_ * ab;
+                    let around = self.rotation(ac, c) * self.rotation(bc, b) * self.rotation(k, a);
                     if UnitQuaternion::from_rotation_matrix(&around).angle() <= max_error_rad {
                         return true;
                     }
@@ -254,6 +320,7 @@ mod tests {
             a,
             b,
             b_from_a: r[b] * r[a].inverse(),
+            b_center_in_a: Vector3::x(),
             num_inliers: 100,
             median_tri_angle_deg: 5.0,
         };
@@ -272,5 +339,40 @@ mod tests {
         assert_eq!(graph.edges.len(), 1);
         assert_eq!((graph.edges[0].a, graph.edges[0].b), (2, 3));
         assert_eq!(graph.largest_component(), vec![2, 3]);
+    }
+
+    #[test]
+    fn in_a_dense_graph_only_the_wrong_edge_goes() {
+        // Five cameras, every pair an edge, and a sixth seen from 0 and 1 only: the nodes' degrees
+        // differ, so triangles are searched from either end of an edge.
+        let r: Vec<Rotation3<f64>> = (0..6)
+            .map(|i| rot(0.1 * i as f64, 0.05 * (i * i) as f64, -0.07 * i as f64))
+            .collect();
+        let edge = |a: usize, b: usize| Edge {
+            a,
+            b,
+            b_from_a: r[b] * r[a].inverse(),
+            b_center_in_a: Vector3::x(),
+            num_inliers: 100,
+            median_tri_angle_deg: 5.0,
+        };
+        let mut edges = Vec::new();
+        for a in 0..5 {
+            for b in a + 1..5 {
+                edges.push(edge(a, b));
+            }
+        }
+        edges.push(edge(0, 5));
+        edges.push(edge(1, 5));
+        let wrong = edges.iter().position(|e| (e.a, e.b) == (2, 3)).unwrap();
+        edges[wrong].b_from_a = rot(0.0, 0.0, 0.3) * edges[wrong].b_from_a;
+        let mut graph = ViewGraph {
+            images: (1..=6).map(ImageId).collect(),
+            edges,
+            num_triplet_rejected: 0,
+        };
+        graph.reject_inconsistent_triplets(2f64.to_radians());
+        assert_eq!(graph.num_triplet_rejected, 1);
+        assert!(graph.edges.iter().all(|e| (e.a, e.b) != (2, 3)));
     }
 }
