@@ -64,6 +64,15 @@ def test_reconstruct_temple_ring_above_colmaps_auc(temple_images, tmp_path):
     # COLMAP 4.2.1 scores 70.5 here (BENCHMARKS.md); the Rust test asserts the same floor.
     assert evaluation.auc_pct[0] > 75.0
     assert set(stages) >= {"features", "matching", "verification", "mapping", "outputs"}
+    # The global mapper on the same database: only mapping runs again, and it beats COLMAP's global
+    # mapper (77.3 here, BENCHMARKS.md).
+    options.mapper = "global"
+    again = cairn.reconstruct(temple_images, tmp_path / "out", options)
+    assert [s.reused for s in again.report.stages][:3] == [True, True, True]
+    assert again.report.mapper[0]["mapper"] == "global"
+    rec = again.reconstructions[0]
+    assert rec.num_reg_images() == 47
+    assert cairn.evaluate(rec, temple_images / "templeR_par.txt", "middlebury").auc_pct[0] > 77.3
 
 
 def test_database_stages_one_by_one(unity_hall, tmp_path):
@@ -124,6 +133,8 @@ def test_bad_options_and_inputs_raise_with_the_reason(tmp_path):
         cairn.ReconstructOptions(matcher="vocab")
     with pytest.raises(ValueError, match="threads"):
         cairn.ReconstructOptions(threads=0)
+    with pytest.raises(ValueError, match="mapper"):
+        cairn.ReconstructOptions(mapper="glomap")
     with pytest.raises(TypeError, match="unknown option"):
         cairn.DenseOptions(max_size=10)
     with pytest.raises(FileNotFoundError, match="no_such_folder"):

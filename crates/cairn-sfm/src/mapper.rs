@@ -220,7 +220,16 @@ impl Mapper {
         // ---- final global bundle adjustment, filtering and retriangulation ----
         let errors_before = builder.observation_errors();
         summary.mean_reprojection_error_before_final_ba_px = mean(&errors_before);
-        summary.final_ba = builder.final_rounds(opts.final_ba_function_tolerance)?;
+        // The global mapper's rotations were averaged over the view graph's loops, and its positions
+        // fitted to all of them at once: what is left is local, and the tolerance of the incremental
+        // phase's adjustments suffices (templeRing: the same AUC, half the adjustment time). Without a
+        // loop (a chain of pairs) the rotations drift along the chain, and only the tight tolerance
+        // straightens it (10-image chain: 5.1° → 1.4°).
+        let tolerance = match &summary.global {
+            Some(g) if g.num_independent_loops > 0 => opts.global_ba_function_tolerance,
+            _ => opts.final_ba_function_tolerance,
+        };
+        summary.final_ba = builder.final_rounds(tolerance)?;
         seconds.final_ba = clock.lap();
         let errors_after = builder.observation_errors();
         summary.mean_reprojection_error_after_final_ba_px = mean(&errors_after);

@@ -127,3 +127,64 @@ fn malformed_match_file_names_its_line() {
     assert!(err.contains("line 3") || err.contains(":3"), "{err}");
     assert!(!out.exists());
 }
+
+/// `--mapper global` on the course matches: the same five images, every rotation within 0.5° of
+/// COLMAP 3.8's after aligning poses; an unknown mapper is refused with the names it takes.
+#[test]
+fn unity_hall_with_the_global_mapper() {
+    let o = cairn(&[
+        &"sfm",
+        &"--matches-dir",
+        &"x",
+        &"--calibration",
+        &"y",
+        &"--out",
+        &"z",
+        &"--mapper",
+        &"glomap",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("incremental or global"));
+    let (Some(dir), Some(colmap)) = (
+        cairn_testkit::data::dataset("unity-hall"),
+        cairn_testkit::data::dataset("colmap-reference/unity-hall-colmap-3.8/text"),
+    ) else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = cairn(&[
+        &"sfm",
+        &"--matches-dir",
+        &dir,
+        &"--calibration",
+        &dir.join("calibration.txt"),
+        &"--out",
+        &out,
+        &"--mapper",
+        &"global",
+        &"--no-figures",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["mapper"], "global");
+    assert_eq!(summary["num_registered_images"], 5);
+    let o = cairn(&[
+        &"evaluate",
+        &"--model",
+        &out.join("sparse/0"),
+        &"--ground-truth",
+        &colmap,
+        &"--format",
+        &"colmap",
+        &"--align",
+        &"poses",
+        &"--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let max = e["rotation_error_max_deg"].as_f64().unwrap();
+    assert!(max < 0.5, "rotation error against COLMAP up to {max}°");
+}

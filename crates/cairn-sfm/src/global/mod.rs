@@ -309,11 +309,16 @@ pub(crate) fn build(
     progress.advance_to(graph.images.len() as u64);
 
     // ---- the shared final rounds adjust it ----
-    // The positioned points keep every observation within `positioning_max_angle_deg` of its ray,
-    // unfiltered by reprojection error: where the rotations drifted (a sequence without loops),
-    // pixels are far off until bundle adjustment has moved the poses, and a pixel filter first would
-    // take the observations that can move them. Retriangulation first, so that the first adjustment
-    // has every track.
+    // The positioned points keep every observation within `positioning_max_angle_deg` of its ray.
+    // Where the rotations were averaged over loops, the model is good to a fraction of a pixel and
+    // the observations beyond the filter's threshold are wrong matches: they go before the first
+    // adjustment, which then converges in fewer steps (templeRing: 1.5 → 0.9 s of mapping). Without a
+    // loop (a chain of pairs) the rotations drift, pixels are far off until bundle adjustment has
+    // moved the poses, and a pixel filter would take the observations that can move them.
+    // Retriangulation first, so that the first adjustment has every track.
+    if report.num_independent_loops > 0 {
+        builder.filter(None)?;
+    }
     let (created, _) = builder.retriangulate()?;
     info!(
         positioned = builder.rec.num_points3d() - created,
