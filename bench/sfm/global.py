@@ -7,9 +7,10 @@ seconds, and where there is ground truth the relative-pose AUC and rotation erro
 Usage (from the repository root):  python3 bench/sfm/global.py [--no-colmap] [dataset ...]
   datasets: temple herzjesu castle unity (default: all; the table of bench/reconstruct/run.py, with the same
   intrinsics given and held fixed where the dataset has them). Needs `pip install pycolmap` (4.2.1).
-  Cairn: `cairn reconstruct` as in bench/reconstruct/run.py, then its workspace copied and the same command
-  run with `--mapper global` (the database's features, matches and verified pairs are re-used, so only
-  mapping runs again); the "mapping" stage of report/summary.json is the mapping time.
+  Cairn: `cairn reconstruct` as in bench/reconstruct/run.py, then its workspace copied twice and the same
+  command run on each copy with `--mapper incremental` and `--mapper global` (the database's features,
+  matches and verified pairs are re-used, so only mapping runs again, for both mappers alike); the
+  "mapping" stage of report/summary.json is the mapping time.
   COLMAP: features and exhaustive matching once on CPU, the database copied, incremental_mapping on one copy
   and global_mapping on the other, each mapping call timed alone; the model with the most registered images
   is scored. --no-colmap leaves COLMAP out.
@@ -225,12 +226,17 @@ def main():
     for name in names:
         images = image_folder(name, work)
         n = sum(1 for p in images.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
-        ci = run_cairn(name, images, work)
-        print(f"[{name}] cairn incremental  {detail(ci, n)}", flush=True)
-        if ci["ok"]:
+        full = run_cairn(name, images, work)
+        print(f"[{name}] cairn end to end   {detail(full, n)}", flush=True)
+        # Both mappers on copies of that workspace: only mapping runs, and both read the database's
+        # keypoints and the photos' colours alike (the first run had its colours from the features
+        # stage, which a re-run skips).
+        if full["ok"]:
+            ci = run_cairn(name, images, work, "incremental")
             cg = run_cairn(name, images, work, "global")
         else:
-            cg = failed(0.0, "no incremental workspace to copy")
+            ci = cg = failed(0.0, "no workspace to copy")
+        print(f"[{name}] cairn incremental  {detail(ci, n)}", flush=True)
         print(f"[{name}] cairn global       {detail(cg, n)}", flush=True)
         ki = kg = None
         if colmap:

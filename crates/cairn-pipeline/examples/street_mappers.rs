@@ -217,13 +217,10 @@ fn main() {
         graph.pairs.len(),
         t.elapsed().as_secs_f64()
     );
-    let mut global_options = MapperOptions {
+    let global_options = MapperOptions {
         kind: MapperKind::Global,
         ..MapperOptions::default()
     };
-    if let Ok(v) = std::env::var("GP_ITERATIONS") {
-        global_options.global.positioning_max_iterations = v.parse().unwrap();
-    }
     let global = Mapper::new(global_options).unwrap();
     // Verification once: the first run's verified pairs are both mappers' input.
     let t = Instant::now();

@@ -220,16 +220,20 @@ impl Mapper {
         // ---- final global bundle adjustment, filtering and retriangulation ----
         let errors_before = builder.observation_errors();
         summary.mean_reprojection_error_before_final_ba_px = mean(&errors_before);
-        // The global mapper's rotations were averaged over the view graph's loops, and its positions
-        // fitted to all of them at once: what is left is local, and the tolerance of the incremental
-        // phase's adjustments suffices (templeRing: the same AUC, half the adjustment time). Without a
-        // loop (a chain of pairs) the rotations drift along the chain, and only the tight tolerance
-        // straightens it (10-image chain: 5.1° → 1.4°).
-        let tolerance = match &summary.global {
-            Some(g) if g.num_independent_loops > 0 => opts.global_ba_function_tolerance,
-            _ => opts.final_ba_function_tolerance,
+        // Both mappers end at the tight tolerance. The global mapper's model has not been through the
+        // incremental mapper's many adjustments: its rounds run at the incremental phase's looser
+        // tolerance, then one adjustment takes it to the tight one (on the 1000-image street, stopping
+        // at the loose one costs AUC@1 62.4 against 66.7; all rounds tight costs templeRing 1.9 s of
+        // mapping instead of 1.2, for the same AUC; BENCHMARKS.md).
+        summary.final_ba = match opts.kind {
+            MapperKind::Incremental => builder.final_rounds(opts.final_ba_function_tolerance)?,
+            MapperKind::Global => {
+                builder.final_rounds(opts.global_ba_function_tolerance)?;
+                let ba = builder.global_ba(opts.final_ba_function_tolerance)?;
+                builder.filter(None)?;
+                ba
+            }
         };
-        summary.final_ba = builder.final_rounds(tolerance)?;
         seconds.final_ba = clock.lap();
         let errors_after = builder.observation_errors();
         summary.mean_reprojection_error_after_final_ba_px = mean(&errors_after);

@@ -129,6 +129,15 @@ pub(crate) fn build(
     graph
 }
 
+/// The root of `x` in a union-find forest, halving the path on the way.
+fn find(parent: &mut [usize], mut x: usize) -> usize {
+    while parent[x] != x {
+        parent[x] = parent[parent[x]];
+        x = parent[x];
+    }
+    x
+}
+
 impl ViewGraph {
     /// The rotation from `from`'s camera to `to`'s along edge `e`.
     pub(crate) fn rotation(&self, e: usize, from: usize) -> Rotation3<f64> {
@@ -152,13 +161,6 @@ impl ViewGraph {
                 .then(x.cmp(&y))
         });
         let mut parent: Vec<usize> = (0..n).collect();
-        fn find(parent: &mut [usize], mut x: usize) -> usize {
-            while parent[x] != x {
-                parent[x] = parent[parent[x]];
-                x = parent[x];
-            }
-            x
-        }
         let mut tree: Vec<Vec<usize>> = vec![Vec::new(); n];
         for k in order {
             let e = &self.edges[k];
@@ -259,13 +261,6 @@ impl ViewGraph {
     pub(crate) fn largest_component(&self) -> Vec<usize> {
         let n = self.images.len();
         let mut parent: Vec<usize> = (0..n).collect();
-        fn find(parent: &mut [usize], mut x: usize) -> usize {
-            while parent[x] != x {
-                parent[x] = parent[parent[x]];
-                x = parent[x];
-            }
-            x
-        }
         for e in &self.edges {
             let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
             if ra != rb {
