@@ -26,8 +26,6 @@ pub(crate) struct ModelBuilder<'a> {
     /// The initial pair: the first image's pose and one translation coordinate of the second fix the
     /// similarity that images alone cannot determine.
     pub gauge: Option<(ImageId, ImageId)>,
-    /// The robust loss of every bundle adjustment.
-    pub loss: Loss,
     pub num_local_ba: usize,
     pub num_global_ba: usize,
 }
@@ -215,7 +213,13 @@ impl ModelBuilder<'_> {
         fix_scale: bool,
         refine: IntrinsicsGroups,
     ) -> Result<Option<BaReport>, SfmError> {
-        let loss = self.loss;
+        let loss = if self.opts.ba_loss_scale_px > 0.0 {
+            Loss::Cauchy {
+                scale_px: self.opts.ba_loss_scale_px,
+            }
+        } else {
+            Loss::Trivial
+        };
         let adjustment = Adjustment {
             free,
             points,

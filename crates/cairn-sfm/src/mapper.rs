@@ -7,7 +7,6 @@ use std::collections::{BTreeSet, HashMap};
 use std::time::Instant;
 
 use cairn_core::{ImageId, NoProgress, Progress, Rigid3, Stage};
-use cairn_optim::Loss;
 use cairn_scene::{Image, Reconstruction};
 use nalgebra::Vector3;
 use tracing::info;
@@ -172,13 +171,6 @@ impl Mapper {
             tracks,
             colors,
             gauge: None,
-            loss: if opts.ba_loss_scale_px > 0.0 {
-                Loss::Cauchy {
-                    scale_px: opts.ba_loss_scale_px,
-                }
-            } else {
-                Loss::Trivial
-            },
             num_local_ba: 0,
             num_global_ba: 0,
         };

@@ -4,6 +4,7 @@
 //! bundle adjustment, filtering and retriangulation ([`crate::builder`]) that the incremental mapper's
 //! final rounds use too.
 
+mod cg;
 mod positioning;
 mod rotation;
 mod view_graph;
@@ -85,15 +86,10 @@ pub(crate) fn build(
         let keep: Vec<bool> = (0..before)
             .map(|k| edge_error_rad(&graph, &a.rotations, k) <= max_error)
             .collect();
-        let mut k = 0;
-        graph.edges.retain(|_| {
-            k += 1;
-            keep[k - 1]
-        });
-        report.num_rotation_rejected_pairs += before - graph.edges.len();
-        let rejected = before != graph.edges.len();
+        let rejected = graph.retain_edges(&keep);
+        report.num_rotation_rejected_pairs += rejected;
         averaged = Some(a);
-        if !rejected {
+        if rejected == 0 {
             break;
         }
         // Rejected pairs may cut images off: keep the largest part and average once more.
@@ -297,8 +293,7 @@ pub(crate) fn build(
         }
         start = end;
     }
-    // The gauge: the best-connected image and its strongest neighbour.
-    let root = best_connected(&graph);
+    // The gauge: the best-connected image (the spanning tree's root) and its strongest neighbour.
     let partner = graph
         .edges
         .iter()

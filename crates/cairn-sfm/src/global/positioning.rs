@@ -14,6 +14,8 @@
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
+use super::cg::conjugate_gradients;
+
 /// One observation: camera `camera`, point `point`, the unit ray towards it in the world.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Ray {
@@ -410,7 +412,12 @@ impl Layout {
                 *o = v;
             });
         };
-        let dc = conjugate_gradients(&acc.rhs, &inv_diag, apply);
+        let precondition = |r: &[Vector3<f64>], z: &mut [Vector3<f64>]| {
+            for ((z, r), m) in z.iter_mut().zip(r).zip(&inv_diag) {
+                *z = m * r;
+            }
+        };
+        let dc = conjugate_gradients(&acc.rhs, precondition, apply, 1e-6, 500);
         let dx: Vec<Vector3<f64>> = (0..num_points)
             .into_par_iter()
             .map(|k| {
@@ -424,55 +431,6 @@ impl Layout {
             .collect();
         (dx, dc)
     }
-}
-
-#[allow(clippy::needless_range_loop)] // x, r, p, z in step: clearer by index
-/// Preconditioned conjugate gradients on `S x = b` (`S` by its product), to a relative residual of
-/// 1e-6 or 500 iterations.
-fn conjugate_gradients(
-    b: &[Vector3<f64>],
-    inv_diag: &[Matrix3<f64>],
-    apply: impl Fn(&[Vector3<f64>], &mut [Vector3<f64>]),
-) -> Vec<Vector3<f64>> {
-    let n = b.len();
-    let dot = |a: &[Vector3<f64>], c: &[Vector3<f64>]| -> f64 {
-        a.iter().zip(c).map(|(u, v)| u.dot(v)).sum()
-    };
-    let mut x = vec![Vector3::zeros(); n];
-    let b_norm = dot(b, b).sqrt();
-    if b_norm == 0.0 {
-        return x;
-    }
-    let mut r = b.to_vec();
-    let mut z: Vec<Vector3<f64>> = r.iter().zip(inv_diag).map(|(r, m)| m * r).collect();
-    let mut p = z.clone();
-    let mut ap = vec![Vector3::zeros(); n];
-    let mut rz = dot(&r, &z);
-    for _ in 0..500 {
-        apply(&p, &mut ap);
-        let pap = dot(&p, &ap);
-        if pap <= 0.0 {
-            break;
-        }
-        let alpha = rz / pap;
-        for i in 0..n {
-            x[i] += alpha * p[i];
-            r[i] -= alpha * ap[i];
-        }
-        if dot(&r, &r).sqrt() <= 1e-6 * b_norm {
-            break;
-        }
-        for i in 0..n {
-            z[i] = inv_diag[i] * r[i];
-        }
-        let rz_next = dot(&r, &z);
-        let beta = rz_next / rz;
-        rz = rz_next;
-        for i in 0..n {
-            p[i] = z[i] + beta * p[i];
-        }
-    }
-    x
 }
 
 #[cfg(test)]

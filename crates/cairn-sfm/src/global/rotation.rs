@@ -10,6 +10,7 @@
 
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
+use super::cg::conjugate_gradients;
 use super::view_graph::ViewGraph;
 
 /// The rotations and how they came out.
@@ -77,7 +78,6 @@ fn refine(
     let mut x = vec![Vector3::zeros(); n];
     let mut l1 = true;
     let sigma2 = options.loss_scale_rad * options.loss_scale_rad;
-    let mut cg = Cg::new(n);
     for iteration in 0..options.max_iterations {
         for (k, e) in graph.edges.iter().enumerate() {
             q[k] = rotations[e.b] * rotations[e.a].inverse();
@@ -89,7 +89,7 @@ fn refine(
                 sigma2 / (norm2 + sigma2).powi(2)
             };
         }
-        cg.solve(graph, root, &q, &r, &w, &mut x);
+        x = solve_step(graph, root, &q, &r, &w);
         let mut largest: f64 = 0.0;
         for (rot, xi) in rotations.iter_mut().zip(&x) {
             *rot = Rotation3::new(*xi) * *rot;
@@ -106,37 +106,35 @@ fn refine(
     options.max_iterations
 }
 
-/// Matrix-free preconditioned conjugate gradients on the weighted normal equations.
-struct Cg {
-    b: Vec<Vector3<f64>>,
-    res: Vec<Vector3<f64>>,
-    z: Vec<Vector3<f64>>,
-    p: Vec<Vector3<f64>>,
-    ap: Vec<Vector3<f64>>,
-    diag: Vec<f64>,
-}
-
-impl Cg {
-    fn new(n: usize) -> Self {
-        Self {
-            b: vec![Vector3::zeros(); n],
-            res: vec![Vector3::zeros(); n],
-            z: vec![Vector3::zeros(); n],
-            p: vec![Vector3::zeros(); n],
-            ap: vec![Vector3::zeros(); n],
-            diag: vec![0.0; n],
-        }
+/// The weighted normal equations `Aᵀ W A x = Aᵀ W r` of one IRLS step, the root's rows and columns left
+/// out, solved matrix-free by conjugate gradients with the Jacobi preconditioner (each node's diagonal
+/// block is its summed weight times the identity).
+fn solve_step(
+    graph: &ViewGraph,
+    root: usize,
+    q: &[Rotation3<f64>],
+    r: &[Vector3<f64>],
+    w: &[f64],
+) -> Vec<Vector3<f64>> {
+    let mut b = vec![Vector3::zeros(); graph.images.len()];
+    let mut diag = vec![0.0; graph.images.len()];
+    for (k, e) in graph.edges.iter().enumerate() {
+        b[e.b] += w[k] * r[k];
+        b[e.a] -= w[k] * (q[k].inverse() * r[k]);
+        diag[e.a] += w[k];
+        diag[e.b] += w[k];
     }
-
-    /// `Aᵀ W A p`, the root's rows and columns left out.
-    fn apply(
-        graph: &ViewGraph,
-        root: usize,
-        q: &[Rotation3<f64>],
-        w: &[f64],
-        p: &[Vector3<f64>],
-        out: &mut [Vector3<f64>],
-    ) {
+    b[root] = Vector3::zeros();
+    let precondition = |res: &[Vector3<f64>], z: &mut [Vector3<f64>]| {
+        for (i, (z, res)) in z.iter_mut().zip(res).enumerate() {
+            *z = if i == root || diag[i] <= 0.0 {
+                Vector3::zeros()
+            } else {
+                res / diag[i]
+            };
+        }
+    };
+    let apply = |p: &[Vector3<f64>], out: &mut [Vector3<f64>]| {
         out.iter_mut().for_each(|o| *o = Vector3::zeros());
         for (k, e) in graph.edges.iter().enumerate() {
             let d = w[k] * (p[e.b] - q[k] * p[e.a]);
@@ -144,72 +142,14 @@ impl Cg {
             out[e.a] -= q[k].inverse() * d;
         }
         out[root] = Vector3::zeros();
-    }
-
-    #[allow(clippy::needless_range_loop)] // x, res, p, z in step: clearer by index
-    fn solve(
-        &mut self,
-        graph: &ViewGraph,
-        root: usize,
-        q: &[Rotation3<f64>],
-        r: &[Vector3<f64>],
-        w: &[f64],
-        x: &mut [Vector3<f64>],
-    ) {
-        let n = x.len();
-        self.b.iter_mut().for_each(|v| *v = Vector3::zeros());
-        self.diag.iter_mut().for_each(|v| *v = 0.0);
-        for (k, e) in graph.edges.iter().enumerate() {
-            self.b[e.b] += w[k] * r[k];
-            self.b[e.a] -= w[k] * (q[k].inverse() * r[k]);
-            self.diag[e.a] += w[k];
-            self.diag[e.b] += w[k];
-        }
-        self.b[root] = Vector3::zeros();
-        x.iter_mut().for_each(|v| *v = Vector3::zeros());
-        self.res.copy_from_slice(&self.b);
-        let precondition = |diag: &[f64], res: &[Vector3<f64>], z: &mut [Vector3<f64>]| {
-            for i in 0..res.len() {
-                z[i] = if i == root || diag[i] <= 0.0 {
-                    Vector3::zeros()
-                } else {
-                    res[i] / diag[i]
-                };
-            }
-        };
-        precondition(&self.diag, &self.res, &mut self.z);
-        self.p.copy_from_slice(&self.z);
-        let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| -> f64 {
-            a.iter().zip(b).map(|(u, v)| u.dot(v)).sum()
-        };
-        let mut rz = dot(&self.res, &self.z);
-        let b_norm = dot(&self.b, &self.b).sqrt();
-        if b_norm == 0.0 {
-            return;
-        }
-        for _ in 0..(3 * n).min(500) {
-            Self::apply(graph, root, q, w, &self.p, &mut self.ap);
-            let pap = dot(&self.p, &self.ap);
-            if pap <= 0.0 {
-                break;
-            }
-            let alpha = rz / pap;
-            for i in 0..n {
-                x[i] += alpha * self.p[i];
-                self.res[i] -= alpha * self.ap[i];
-            }
-            if dot(&self.res, &self.res).sqrt() <= 1e-10 * b_norm {
-                break;
-            }
-            precondition(&self.diag, &self.res, &mut self.z);
-            let rz_next = dot(&self.res, &self.z);
-            let beta = rz_next / rz;
-            rz = rz_next;
-            for i in 0..n {
-                self.p[i] = self.z[i] + beta * self.p[i];
-            }
-        }
-    }
+    };
+    conjugate_gradients(
+        &b,
+        precondition,
+        apply,
+        1e-10,
+        (3 * graph.images.len()).min(500),
+    )
 }
 
 #[cfg(test)]

@@ -248,13 +248,16 @@ impl ViewGraph {
                 !in_triangle
             })
             .collect();
+        self.num_triplet_rejected = self.retain_edges(&keep);
+    }
+
+    /// Keeps the edges whose flag in `keep` (one per edge) is set; returns how many went.
+    pub(crate) fn retain_edges(&mut self, keep: &[bool]) -> usize {
         let before = self.edges.len();
-        let mut k = 0;
-        self.edges.retain(|_| {
-            k += 1;
-            keep[k - 1]
-        });
-        self.num_triplet_rejected = before - self.edges.len();
+        let mut flags = keep.iter();
+        self.edges
+            .retain(|_| flags.next().copied().unwrap_or(false));
+        before - self.edges.len()
     }
 
     /// The nodes of the largest connected part (the most images; the lowest node index on a tie), sorted.
